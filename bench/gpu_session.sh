@@ -1,23 +1,48 @@
 #!/usr/bin/env bash
-# One device command: learner-alone rates (issue 4) and the sweep-vs-sequential figure (issue 8).
-# Usage on the device machine: bash bench/gpu_session.sh $OUT   (after source .whl/install.sh)
-out=${1:?out dir}
+# Prepared device commands (one part per `run` call, so each stays under the 10-minute limit).
+# Usage on the device machine, after `source .whl/install.sh`:
+#   bash bench/gpu_session.sh learner_brax $OUT   # issue 4 learner rates, issue 5 Brax side by side
+#   bash bench/gpu_session.sh sweep_dmc $OUT      # issue 8 sweep vs single runs, issue 7 DMC raw rates
+part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc}
+out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
-for s in 1 16; do for a in sac aqe redq tqc; do
-  timeout 40 python3 -m mjxrl bench --env hopper --algo "$a" --learner --seeds "$s" >> "$out/learner.jsonl" 2>> "$out/learner_err.txt"
-  echo "learner $a $s rc=$?" >> "$out/rc.txt"
-done; done
-common=(--env hopper --algo sop-ere --steps 5000 --quiet --set algo.warmup_steps=1000 --set algo.update_after=1000
-  --set train.log_interval=1000 --set train.eval_interval=5000 --set train.eval_episodes=5)
-t0=$(date +%s%N)
-timeout 150 python3 -m mjxrl sweep "${common[@]}" --seeds 8 --grid buffer.ere_eta0=0.99,0.994,0.996,0.998 \
-  --out "$out/sweep" > /dev/null 2>> "$out/sweep_err.txt"
-echo "sweep rc=$? wall_ms=$(( ($(date +%s%N) - t0) / 1000000 ))" >> "$out/rc.txt"
-for eta in 0.99 0.994; do
+stamp() { echo "$1 rc=$2 wall_ms=$(( ($(date +%s%N) - $3) / 1000000 ))" >> "$out/rc.txt"; }
+if [ "$part" = learner_brax ] || [ "$part" = learner ]; then
+  for s in 1 16; do for a in sac aqe redq tqc; do
+    t0=$(date +%s%N)
+    timeout 40 python3 -m mjxrl bench --env hopper --algo "$a" --learner --seeds "$s" >> "$out/learner.jsonl" 2>> "$out/learner_err.txt"
+    stamp "learner $a $s" $? "$t0"
+  done; done
+fi
+if [ "$part" = learner_brax ] || [ "$part" = brax ]; then
   t0=$(date +%s%N)
-  timeout 55 python3 -m mjxrl train "${common[@]}" --seeds 1 --set buffer.ere_eta0=$eta --out "$out/single_$eta" \
-    > /dev/null 2>> "$out/single_err.txt"
-  echo "single eta0=$eta rc=$? wall_ms=$(( ($(date +%s%N) - t0) / 1000000 ))" >> "$out/rc.txt"
-done
-cat "$out/gpu.txt" "$out/learner.jsonl" "$out/rc.txt"
+  timeout 300 python3 -m mjxrl bench --env hopper --algo sac --brax --num-envs 128 --steps 102400 \
+    --set env.physics_preset=fast --set train.log_interval=1280 --set train.eval_interval=51200 \
+    --set train.eval_episodes=5 --set algo.update_after=8192 --set algo.warmup_steps=8192 \
+    > "$out/brax.json" 2> "$out/brax_err.txt"
+  stamp "brax hopper 128 envs" $? "$t0"
+fi
+if [ "$part" = sweep_dmc ] || [ "$part" = sweep ]; then
+  common=(--env hopper --algo sop-ere --steps 5000 --quiet --set algo.warmup_steps=1000 --set algo.update_after=1000
+    --set train.log_interval=1000 --set train.eval_interval=5000 --set train.eval_episodes=5)
+  t0=$(date +%s%N)
+  timeout 200 python3 -m mjxrl sweep "${common[@]}" --seeds 8 --grid buffer.ere_eta0=0.99,0.994,0.996,0.998 \
+    --out "$out/sweep" > /dev/null 2>> "$out/sweep_err.txt"
+  stamp "sweep 4x8" $? "$t0"
+  for eta in 0.99 0.994; do
+    t0=$(date +%s%N)
+    timeout 60 python3 -m mjxrl train "${common[@]}" --seeds 1 --set buffer.ere_eta0=$eta --out "$out/single_$eta" \
+      > /dev/null 2>> "$out/single_err.txt"
+    stamp "single eta0=$eta" $? "$t0"
+  done
+fi
+if [ "$part" = sweep_dmc ] || [ "$part" = dmc ]; then
+  for e in fish-swim walker-run hopper-hop quadruped-run humanoid-run cheetah-run; do
+    t0=$(date +%s%N)
+    timeout 40 python3 -m mjxrl bench --env "$e" --algo sac --no-train --raw-steps 50 --seeds 1 --num-envs 256 \
+      >> "$out/dmc.jsonl" 2>> "$out/dmc_err.txt"
+    stamp "dmc $e 256" $? "$t0"
+  done
+fi
+cat "$out"/gpu.txt "$out"/*.json* "$out/rc.txt" 2>/dev/null

@@ -314,14 +314,41 @@ class DmcTask(MjxEnv):
         """``(reward, metrics)`` of the state ``data`` reached (dm_control's ``get_reward``)."""
         raise NotImplementedError
 
-    def reset(self, rng: jax.Array) -> State:
+    # Staged reset: ``reset(k) == finish_reset(advance_reset^reset_stages(begin_reset(k)))``. The
+    # training wrapper (envs/wrappers.py) uses the stages to spread an expensive reset (cheetah's 200
+    # settling steps) over the previous episode, one stage per env step, instead of computing a whole
+    # candidate reset on every step.
+    @property
+    def reset_stages(self) -> int:
+        """Zero-control physics steps of the reset after ``initial_data`` (default: none)."""
+        return 0
+
+    def begin_reset(self, rng: jax.Array) -> dict[str, Any]:
+        """The reset's first part: the sampled initial state before any settling steps."""
         init = self.sample_init(rng)
-        data = mjx.forward(self.mjx_model_noact, self.initial_data(init))
+        return {"init": init, "data": self.initial_data(init)}
+
+    def advance_reset(self, pending: dict[str, Any]) -> dict[str, Any]:
+        """One settling stage: a physics step with zero control (dm_control's ``physics.step()``)."""
+        data = pending["data"]
+        data = mjx.step(self.mjx_model, data.replace(ctrl=jnp.zeros_like(data.ctrl)))
+        return {"init": pending["init"], "data": data}
+
+    def finish_reset(self, pending: dict[str, Any]) -> State:
+        """The reset's last part: time set to 0, dm_control's ``after_reset`` forward, the observation."""
+        init, data = pending["init"], pending["data"]
+        data = mjx.forward(self.mjx_model_noact, data.replace(time=jnp.zeros_like(data.time)))
         info = self.episode_info(init)
         _, metrics = self._reward(data, info)
         metrics = jax.tree.map(jnp.zeros_like, metrics)
         zero = jnp.zeros(())
         return self.make_state(data, self._obs(data, info), zero, zero, metrics, info)
+
+    def reset(self, rng: jax.Array) -> State:
+        pending = self.begin_reset(rng)
+        if self.reset_stages:
+            pending = jax.lax.fori_loop(0, self.reset_stages, lambda _, p: self.advance_reset(p), pending)
+        return self.finish_reset(pending)
 
     def step(self, state: State, action: jax.Array) -> State:
         data = sync_position_velocity(self.mjx_model, self.pipeline_step(state.pipeline_state, action))

@@ -15,12 +15,11 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ._dmc import DmcConfig, DmcTask, mjx, randomize_joints, tolerance
+from ._dmc import DmcConfig, DmcTask, randomize_joints, tolerance
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,19 +59,21 @@ class Cheetah(DmcTask):
     def sample_init(self, key):
         return {"qpos": randomize_joints(self.mj_model, self._init_qpos, key, rotational=False)}
 
+    @property
+    def reset_stages(self) -> int:
+        # The first settling step is taken in initial_data; the other settle_steps - 1 are stages.
+        return max(self.config.settle_steps - 1, 0)
+
     def initial_data(self, init):
         data = super().initial_data(init)
-        steps = self.config.settle_steps
-        if steps == 0:
+        if self.config.settle_steps == 0:
             return data
         dt = self.mj_model.opt.timestep
-        data = data.replace(
+        return data.replace(
             qpos=data.qpos + dt * self._first_qvel,
             qvel=self._first_qvel,
             qacc_warmstart=self._first_warmstart,
         )
-        data, _ = jax.lax.scan(lambda d, _: (mjx.step(self.mjx_model, d), None), data, None, length=steps - 1)
-        return data.replace(time=jnp.zeros_like(data.time))
 
     def _obs(self, data, info):
         return jnp.concatenate([data.qpos[1:], data.qvel])

@@ -752,3 +752,46 @@ if __name__ == "__main__":
     flags = dict(a[2:].split("=") for a in sys.argv[1:] if a.startswith("--"))
     names = [a for a in sys.argv[1:] if not a.startswith("--")] or list(DOMAINS)
     _report(names, int(flags.get("steps", PARITY_STEPS)), int(flags.get("seed", 0)))
+
+
+def test_staged_reset_starts_are_the_tasks_own_resets():
+    """cheetah's settling reset is spread over the previous episode (envs/wrappers.py): every auto-reset
+    start equals the task's own ``reset`` of the key split off when the previous episode started, both
+    when the episode ends before the stages are done (the first, cut after 2 steps of 5 stages) and
+    when they finish in time (the second, 9 steps)."""
+    env = envs.make("cheetah-run", settle_steps=6)
+    assert env.reset_stages == 5
+    wrapped = envs.TrainingEnv(env, episode_length=9)
+    assert wrapped.reset_stages == 5
+    assert envs.TrainingEnv(env, episode_length=9, staged_reset=False).reset_stages == 0
+    step, reset = jax.jit(wrapped.step), jax.jit(env.reset)
+    key = jax.random.PRNGKey(3)
+    state = jax.jit(wrapped.reset)(key)
+    key, first = jax.random.split(key)
+    np.testing.assert_allclose(state.obs, reset(first).obs, atol=1e-6)
+    key, upcoming = jax.random.split(key)  # the second episode's start key, drawn at the first reset
+    action = 0.5 * jnp.ones(env.action_size)
+
+    def check_start(state):
+        nonlocal key, upcoming
+        expected = reset(upcoming)
+        np.testing.assert_allclose(state.obs, expected.obs, atol=1e-5)
+        np.testing.assert_allclose(state.pipeline_state.qvel, expected.pipeline_state.qvel, atol=1e-5)
+        assert int(state.info["pending_left"]) == 5
+        key, upcoming = jax.random.split(key)
+
+    state = step(state, action)
+    assert int(state.info["pending_left"]) == 4
+    info = dict(state.info, steps=jnp.asarray(8, jnp.int32))  # the time limit hits at the next step
+    state = step(state.replace(info=info), action)
+    assert float(state.done) == 1.0
+    check_start(state)  # 3 stages were left: the while_loop finished them
+    for t in range(9):
+        state = step(state, action)
+        assert float(state.done) == (t == 8)
+        if t < 8:
+            assert int(state.info["pending_left"]) == max(4 - t, 0)
+    check_start(state)
+    # A settled start is not the unsettled sample: the stages did run.
+    unsettled = jax.jit(lambda k: env.finish_reset(env.begin_reset(k)))(upcoming)
+    assert not np.allclose(reset(upcoming).obs, unsettled.obs, atol=1e-3)
