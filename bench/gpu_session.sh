@@ -3,7 +3,7 @@
 # Usage on the device machine, after `source .whl/install.sh`:
 #   bash bench/gpu_session.sh learner_brax $OUT   # issue 4 learner rates, issue 5 Brax side by side
 #   bash bench/gpu_session.sh sweep_dmc $OUT      # issue 8 sweep vs single runs, issue 7 DMC raw rates
-part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc}
+part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis}
 out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
@@ -44,5 +44,15 @@ if [ "$part" = sweep_dmc ] || [ "$part" = dmc ]; then
       >> "$out/dmc.jsonl" 2>> "$out/dmc_err.txt"
     stamp "dmc $e 256" $? "$t0"
   done
+fi
+if [ "$part" = thesis ]; then
+  # Issue 5 item 2: thesis mode (1 env per seed, seeds vmapped), hopper, fast physics, train chunks timed.
+  for a in sac aqe; do for s in 16 64; do
+    t0=$(date +%s%N)
+    timeout 150 python3 -m mjxrl bench --env hopper --algo "$a" --seeds "$s" --raw-steps 50 --chunks 2 \
+      --set env.physics_preset=fast --set buffer.capacity=100000 --set train.log_interval=200 \
+      >> "$out/thesis.jsonl" 2>> "$out/thesis_err.txt"
+    stamp "thesis $a $s" $? "$t0"
+  done; done
 fi
 cat "$out"/gpu.txt "$out"/*.json* "$out/rc.txt" 2>/dev/null

@@ -186,7 +186,15 @@ def bench(cfg: Config, raw_steps: int, train_chunks: int, skip_train: bool = Fal
     out.update(raw_env_rate(cfg, raw_steps))
     if not skip_train:
         out.update(train_rate(cfg, train_chunks))
+    out.update(_memory(dev))
     return out
+
+
+def _memory(dev: Any) -> dict[str, float]:
+    """Peak and current device memory (MiB) where the backend reports it (GPU; not XLA:CPU)."""
+    stats = getattr(dev, "memory_stats", lambda: None)() or {}
+    names = {"peak_bytes_in_use": "device_peak_mib", "bytes_in_use": "device_in_use_mib"}
+    return {name: stats[k] / 2**20 for k, name in names.items() if k in stats}
 
 
 def _shim_device_put_replicated() -> None:
