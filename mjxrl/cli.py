@@ -86,12 +86,22 @@ def build_parser() -> argparse.ArgumentParser:
             another. A memory planner splits a group into several programs, or refuses, when its replay
             buffers would not fit (--memory-fraction of the device).
 
+            Every program checkpoints (train.checkpoint_interval, and at its end) into
+            --out/programs/N. Ctrl-C or SIGTERM checkpoints at the end of the current chunk and exits
+            with 128+signal; the same command with --resume then continues the sweep: finished
+            programs are skipped, the interrupted one continues from its newest checkpoint (its rows
+            past that checkpoint are dropped and recomputed), the rest run normally; eval.csv and
+            train.csv end up with the rows of an uninterrupted sweep. --resume refuses (exit 2, files
+            untouched) when the grid, env, algo, seeds or config differ from --out/sweep.json.
+
             examples:
               mjxrl sweep --env hopper --algo aqe --seeds 8 --grid algo.keep_k=8,12,16,20
               mjxrl sweep --env point --seeds 2 --grid algo.critic_lr=1e-3,3e-4 \\
                   --grid algo.hidden_sizes=[64,64],[128,128]
               mjxrl sweep --env hopper --algo sop --grid-file grid.toml
                   (grid.toml: [grid] with "buffer.ere_eta0" = [0.994, 0.996])
+              mjxrl sweep --env hopper --algo aqe --seeds 8 --grid algo.keep_k=8,12,16,20 \\
+                  --out runs/keep-k --resume    (continue that sweep after a stop or crash)
             """
         ),
         epilog=_config_help(),
@@ -104,6 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", help="sweep directory (default runs/sweep-ENV-ALGO-TIMESTAMP)")
     sweep.add_argument(
         "--overwrite", action="store_true", help="replace the files of a sweep already in --out"
+    )
+    sweep.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the interrupted sweep in --out (give the sweep's own --env/--algo/--seeds/--steps/"
+        "--grid/--set/--config; only train.checkpoint_interval and train.devices may change)",
     )
     sweep.add_argument("--quiet", action="store_true", help="no progress lines")
     sweep.add_argument(
@@ -448,14 +464,38 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep_command(args: argparse.Namespace, out: str) -> str:
+    """The command line that resumes this sweep."""
+    import shlex
+
+    argv = ["mjxrl", "sweep", "--env", args.env]
+    argv += ["--algo", args.algo] if args.algo else []
+    argv += ["--seeds", str(args.seeds)] if args.seeds is not None else []
+    argv += ["--steps", str(args.steps)] if args.steps is not None else []
+    for flag, items in (("--config", args.config), ("--set", args.set), ("--grid", args.grid)):
+        for item in items:
+            argv += [flag, item]
+    argv += ["--grid-file", args.grid_file] if args.grid_file else []
+    argv += ["--memory-fraction", str(args.memory_fraction)] if args.memory_fraction != 0.8 else []
+    argv += ["--early-at", str(args.early_at)] if args.early_at is not None else []
+    argv += ["--quiet"] if args.quiet else []
+    return shlex.join([*argv, "--out", out, "--resume"])
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from .config import ConfigError
     from .logging import Progress, prepare_out_dir, record_session
-    from .sweep import describe_plan, parse_grid, plan, run_sweep
+    from .sweep import check_resume, describe_plan, parse_grid, plan, resume_status, run_sweep
     from .train import NonFiniteError
 
     if not 0 < args.memory_fraction <= 1:
         raise ConfigError(f"--memory-fraction {args.memory_fraction}: must be in (0, 1]")
+    if args.resume and not args.out:
+        raise ConfigError("--resume needs --out DIR: the directory of the sweep to continue")
+    if args.resume and args.overwrite:
+        raise ConfigError(
+            "--resume continues the sweep in --out and --overwrite replaces it: give one or the other"
+        )
     grid = parse_grid(args.grid, args.grid_file)
     sets = list(args.set)
     if args.steps is not None:
@@ -466,45 +506,99 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if seeds is None:
         seeds = _resolve(args).train.num_seeds
     p = plan(args.env, args.algo, grid, seeds, args.config, sets, memory_fraction=args.memory_fraction)
+    status = None
+    if args.resume:  # every check before anything in --out is written
+        out = os.path.abspath(args.out)
+        partition = check_resume(out, p)
+        if partition != [q.points for q in p.programs]:  # keep the split the sweep ran with
+            p = plan(
+                args.env,
+                args.algo,
+                grid,
+                seeds,
+                args.config,
+                sets,
+                memory_fraction=args.memory_fraction,
+                partition=partition,
+            )
+        status = resume_status(out, p)
     info = describe_plan(p)
     if args.dry_run:
+        if status is not None:
+            info["resume"] = [
+                {"program": n, "complete": s.complete, "env_steps": s.env_steps} for n, s in enumerate(status)
+            ]
         print(json.dumps(info, indent=1, default=str))
         return 0
     cfg0 = p.configs[0]
-    out = args.out or os.path.join(
-        "runs", f"sweep-{cfg0.env.name}-{cfg0.algo.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    )
-    out = prepare_out_dir(out, overwrite=args.overwrite)
-    record_session(out, 0, {"sweep": {k: info[k] for k in ("grid", "vmapped_keys", "structural_keys")}})
+    if not args.resume:
+        out = args.out or os.path.join(
+            "runs", f"sweep-{cfg0.env.name}-{cfg0.algo.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        )
+        out = prepare_out_dir(out, overwrite=args.overwrite)
+    extra: dict[str, Any] = {"sweep": {k: info[k] for k in ("grid", "vmapped_keys", "structural_keys")}}
+    if status is not None:
+        extra["resumed"] = [{"program": n, "env_steps": s.env_steps} for n, s in enumerate(status)]
+    warnings = record_session(out, 0, extra)
     log = (lambda msg: None) if args.quiet else (lambda msg: print(f"mjxrl: {msg}", file=sys.stderr))
-    log(f"sweep of {len(p.points)} point(s) x {seeds} seed(s), {cfg0.algo.name} on {cfg0.env.name} -> {out}")
+    if status is not None:
+        for w in warnings:
+            print(
+                f"mjxrl: warning: since the last session of this sweep, {w}; the resumed programs may not "
+                "repeat the uninterrupted ones bit for bit",
+                file=sys.stderr,
+            )
+    verb = "resuming the sweep" if status is not None else "sweep"
+    log(f"{verb} of {len(p.points)} point(s) x {seeds} seed(s), {cfg0.algo.name} on {cfg0.env.name} -> {out}")
     log(f"vmapped in one program: {', '.join(p.vmapped_keys) or '(none)'}")
     log(f"structural (one program per value): {', '.join(p.structural_keys) or '(none)'}")
+    if status is not None:
+        done = [n + 1 for n, s in enumerate(status) if s.complete]
+        log(f"finished program(s), skipped: {', '.join(map(str, done)) or '(none)'}")
     progress: dict[str, Any] = {}
 
     def on_program(n, prog):
         structural = {k: p.points[prog.points[0]][k] for k in p.structural_keys}
         what = ", ".join(f"{k}={v}" for k, v in structural.items()) or "all points"
         est = info["programs"][n]["estimated_bytes"] / 2**20
+        at = status[n].env_steps if status is not None else 0
         log(
             f"program {n + 1}/{len(p.programs)}: {what}; points {prog.points} x {seeds} seeds "
-            f"= {len(prog.points) * seeds} entries, replay buffers ~{est:,.0f} MiB; compiling ..."
+            f"= {len(prog.points) * seeds} entries, replay buffers ~{est:,.0f} MiB; "
+            + (f"resuming at {at:,} env steps; " if at else "")
+            + "compiling ..."
         )
         progress["p"] = Progress(prog.cfg.train.num_env_steps, len(prog.points) * seeds, quiet=args.quiet)
 
+    stopper = _StopOnSignal()
     try:
-        rows = run_sweep(
-            p,
-            out,
-            on_program=on_program,
-            on_chunk=lambda steps, row, sps: progress["p"].chunk(steps, sps),
-            on_eval=lambda steps, rows: progress["p"].eval(rows),
-            on_program_end=lambda n: progress["p"].finish(),
-            early_at=args.early_at,
-        )
+        with stopper:
+            rows = run_sweep(
+                p,
+                out,
+                on_program=on_program,
+                on_chunk=lambda steps, row, sps: progress["p"].chunk(steps, sps),
+                on_eval=lambda steps, rows: progress["p"].eval(rows),
+                on_program_end=lambda n: progress["p"].finish(),
+                early_at=args.early_at,
+                resume=args.resume,
+                should_stop=stopper.requested,
+            )
     except NonFiniteError as e:
-        print(f"\nmjxrl sweep: error: {e}; files written so far are kept in {out}", file=sys.stderr)
+        print(
+            f"\nmjxrl sweep: error: {e}; files written so far and earlier checkpoints are kept in {out}",
+            file=sys.stderr,
+        )
         return EXIT_NONFINITE
+    if rows is None:
+        signum = stopper.signum or 0
+        print(
+            f"mjxrl: stopped by signal {signum}; the running program checkpointed at the end of its chunk; "
+            f"continue with: {_sweep_command(args, out)}",
+            file=sys.stderr,
+        )
+        print(out)
+        return 128 + signum
     if not args.quiet and rows:
         with open(os.path.join(out, "summary.md")) as f:
             print(f.read(), file=sys.stderr, end="")

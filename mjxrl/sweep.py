@@ -11,7 +11,9 @@ into several programs (or refuses) when its replay buffers would not fit the dev
 A sweep directory holds ``sweep.json`` (grid, groups, points with their full configs),
 ``config.json`` (the first point's config), ``eval.csv`` / ``train.csv`` with ``point`` and the
 swept values beside ``seed``, and ``summary.csv`` / ``summary.md`` (mean +/- std over seeds of the
-early and final return per point).
+early and final return per point). ``programs/<n>/`` holds program n's checkpoints (the format of
+``mjxrl train``) and, once it has finished, ``done.json``: ``run_sweep(..., resume=True)`` skips
+finished programs and continues a started one from its newest checkpoint.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import itertools
 import json
 import math
 import os
+import shutil
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -159,8 +162,13 @@ def plan(
     sets: Sequence[str] = (),
     budget_bytes: int | None = None,
     memory_fraction: float = 0.8,
+    partition: Sequence[Sequence[int]] | None = None,
 ) -> Plan:
-    """Resolve and validate every point; group them by structural values; fit groups into memory."""
+    """Resolve and validate every point; group them by structural values; fit groups into memory.
+
+    ``partition``: the programs' point lists to use instead of the planner's split (a resumed sweep
+    keeps the split of the sweep it continues); each must hold points of one structural group and fit
+    the budget."""
     vm = vmappable_keys()
     vmapped = [k for k in grid if k in vm]
     structural = [k for k in grid if k not in vm]
@@ -175,25 +183,49 @@ def plan(
         points.append(point)
         configs.append(cfg)
     budget = budget_bytes if budget_bytes is not None else device_budget(memory_fraction)
-    programs: list[SweepProgram] = []
     per_entry = 0
     groups: dict[str, list[int]] = {}
     for i, point in enumerate(points):
         groups.setdefault(repr([point[k] for k in structural]), []).append(i)
-    for members in groups.values():
-        cfg = configs[members[0]]
-        per_entry = entry_bytes(cfg)
-        fit = budget // max(per_entry * num_seeds, 1)
-        if fit < 1:
+    parts: list[list[int]] = []
+    if partition is None:
+        for members in groups.values():
+            per_entry = entry_bytes(configs[members[0]])
+            fit = budget // max(per_entry * num_seeds, 1)
+            if fit < 1:
+                raise ConfigError(
+                    f"one sweep point x {num_seeds} seeds needs about {per_entry * num_seeds / 2**30:.2f} "
+                    f"GiB of replay buffer, more than the {budget / 2**30:.2f} GiB budget "
+                    f"({memory_fraction:.0%} of the device): lower buffer.capacity or --seeds, or raise "
+                    "--memory-fraction"
+                )
+            parts += [members[start : start + fit] for start in range(0, len(members), fit)]
+    else:
+        group_of = {i: key for key, members in groups.items() for i in members}
+        parts = [[int(i) for i in part] for part in partition]
+        flat = sorted(i for part in parts for i in part)
+        if flat != list(range(len(points))) or any(len({group_of[i] for i in part}) != 1 for part in parts):
             raise ConfigError(
-                f"one sweep point x {num_seeds} seeds needs about {per_entry * num_seeds / 2**30:.2f} GiB of "
-                f"replay buffer, more than the {budget / 2**30:.2f} GiB budget ({memory_fraction:.0%} of the "
-                "device): lower buffer.capacity or --seeds, or raise --memory-fraction"
+                f"the programs {parts} do not split the {len(points)} points of this grid into groups of "
+                "equal structural values"
             )
-        for start in range(0, len(members), fit):
-            part = members[start : start + fit]
-            hp = [{k: float(_get(configs[i], k)) for k in vmapped} for i in part]
-            programs.append(SweepProgram(cfg, part, hp))
+        for n, part in enumerate(parts):
+            per_entry = entry_bytes(configs[part[0]])
+            need = per_entry * num_seeds * len(part)
+            if need > budget:
+                raise ConfigError(
+                    f"program {n} ({len(part)} points x {num_seeds} seeds) needs about "
+                    f"{need / 2**30:.2f} GiB of replay buffer, more than the {budget / 2**30:.2f} GiB "
+                    f"budget here ({memory_fraction:.0%} of the device): raise --memory-fraction or use a "
+                    "device with more memory"
+                )
+    first = {i: members[0] for members in groups.values() for i in members}
+    programs = [  # a program's config is its group's first point's (the vmapped values are leaves)
+        SweepProgram(
+            configs[first[part[0]]], part, [{k: float(_get(configs[i], k)) for k in vmapped} for i in part]
+        )
+        for part in parts
+    ]
     return Plan(grid, vmapped, structural, points, configs, programs, per_entry, budget)
 
 
@@ -232,6 +264,200 @@ def _label_value(v: Any) -> Any:
     return json.dumps(v, separators=(",", ":")) if isinstance(v, (list, tuple, dict)) else v
 
 
+#: ``sweep.json["resumable"]`` of sweeps that checkpoint every program (``--resume`` needs it).
+RESUME_FORMAT = 1
+#: Config fields a resumed sweep may change: they do not alter what it computes.
+RESUMABLE_FIELDS = ("train.checkpoint_interval", "train.devices")
+PROGRAMS_DIR = "programs"
+DONE_FILE = "done.json"
+
+
+def program_dir(out: str, n: int) -> str:
+    """``out/programs/<n>``: program n's ``checkpoints/step_*`` (``mjxrl train``'s format) and, once it
+    has finished, ``done.json``."""
+    return os.path.join(out, PROGRAMS_DIR, str(n))
+
+
+@dataclasses.dataclass
+class ProgramStatus:
+    """Where program n of a sweep being resumed stands."""
+
+    env_steps: int = 0  # per seed, at its newest checkpoint (0: none; the program starts afresh)
+    chunk: int = 0  # chunks done at that checkpoint
+    checkpoint: str | None = None  # that checkpoint's folder
+    complete: bool = False  # finished: it is skipped
+
+
+def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(d, dict):
+        return {prefix[:-1]: d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}."))
+    return out
+
+
+def _plain(x: Any) -> Any:
+    """``x`` as it reads back from JSON (tuples -> lists, non-JSON values -> str)."""
+    return json.loads(json.dumps(x, default=str))
+
+
+def _config_diff(saved: dict[str, Any], now: dict[str, Any]) -> list[str]:
+    """``key: saved -> now`` of every config field (but RESUMABLE_FIELDS) that differs."""
+    a, b = _flat(_plain(saved)), _flat(_plain(now))
+    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUMABLE_FIELDS)
+    return [f"{k}: {json.dumps(a.get(k))} in the sweep, {json.dumps(b.get(k))} here" for k in keys]
+
+
+def _grid_args(grid: dict[str, list[Any]]) -> str:
+    def value(v: Any) -> str:
+        return json.dumps(v, separators=(",", ":")) if isinstance(v, (list, dict)) else str(v)
+
+    return " ".join(f"--grid {k}={','.join(value(v) for v in vs)}" for k, vs in grid.items())
+
+
+def read_sweep_info(out: str) -> dict[str, Any]:
+    """``out/sweep.json`` of a sweep ``--resume`` can continue (ConfigError otherwise)."""
+    path = os.path.join(out, "sweep.json")
+    if not os.path.exists(path):
+        raise ConfigError(
+            f"--resume: {out} holds no sweep.json, so there is no sweep to continue; "
+            "run without --resume to start one there"
+        )
+    try:
+        with open(path) as f:
+            info = json.load(f)
+        info["grid"], info["points"], info["programs"] = dict(info["grid"]), info["points"], info["programs"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"--resume: {path} is not a valid sweep description ({e})") from None
+    if info.get("resumable") != RESUME_FORMAT:
+        raise ConfigError(
+            f"--resume: the sweep in {out} was written without program checkpoints (an older mjxrl), "
+            "so it cannot be resumed; run the unfinished points as a new sweep with a narrower grid"
+        )
+    return info
+
+
+def check_resume(out: str, p: Plan) -> list[list[int]]:
+    """Refuse (ConfigError, before anything is written) to resume the sweep in ``out`` with a plan of
+    another grid, env, algo, seed count or config; returns the saved programs' point lists (the
+    split a resumed sweep must keep: ``plan(..., partition=...)``)."""
+    info = read_sweep_info(out)
+    path = os.path.join(out, "sweep.json")
+    valid = (
+        "a resume needs the same --env, --algo, --seeds, --steps, --grid/--grid-file, --set and --config "
+        f"as the sweep it continues (only {' and '.join(RESUMABLE_FIELDS)} may change)"
+    )
+    saved_grid, grid = info["grid"], _plain(p.grid)
+    if list(saved_grid.items()) != list(grid.items()):
+        raise ConfigError(
+            f"--resume {out}: the grid differs from {path}: the sweep there is {_grid_args(saved_grid)}, "
+            f"this command gives {_grid_args(grid)}; {valid}"
+        )
+    seeds = p.configs[0].train.num_seeds
+    if info.get("seeds") != seeds:
+        raise ConfigError(
+            f"--resume {out}: --seeds {seeds} differs from the sweep's {info.get('seeds')} ({path}); {valid}"
+        )
+    if len(info["points"]) != len(p.points):
+        raise ConfigError(
+            f"--resume {out}: {path} holds {len(info['points'])} points, this grid {len(p.points)}; {valid}"
+        )
+    for i, (saved, cfg) in enumerate(zip(info["points"], p.configs)):
+        diff = _config_diff(saved.get("config", {}), to_dict(cfg))
+        if diff:
+            first = [d for d in diff if d.startswith(("env.name:", "algo.name:"))] or diff
+            raise ConfigError(
+                f"--resume {out}: the config of sweep point {i} differs from {path} "
+                f"({'; '.join(first[:5])}{' ...' if len(first) > 5 else ''}); {valid}"
+            )
+    try:
+        return [[int(i) for i in prog["points"]] for prog in info["programs"]]
+    except (KeyError, TypeError, ValueError) as e:
+        raise ConfigError(f"--resume: {path} has no valid program list ({e})") from None
+
+
+def resume_status(out: str, p: Plan) -> list[ProgramStatus]:
+    """Each program's state in ``out``: finished, at a checkpoint, or not started. Reads only metadata
+    (ConfigError/CheckpointError for a checkpoint of another config)."""
+    from . import checkpoint
+
+    status = []
+    for n, prog in enumerate(p.programs):
+        d = program_dir(out, n)
+        total = prog.cfg.train.num_env_steps
+        done_path = os.path.join(d, DONE_FILE)
+        if os.path.exists(done_path):
+            try:
+                with open(done_path) as f:
+                    done = json.load(f)
+                saved_cfg, points = done["config"], done["points"]
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise ConfigError(f"--resume: {done_path} is unreadable ({e})") from None
+            diff = _config_diff(saved_cfg, to_dict(prog.cfg))
+            if diff or points != prog.points:
+                raise ConfigError(
+                    f"--resume: {done_path} records another program {n} than this plan's "
+                    f"({'; '.join(diff[:3]) or f'points {points}, here {prog.points}'})"
+                )
+            status.append(ProgramStatus(total, total // prog.cfg.train.log_interval, None, True))
+            continue
+        path = checkpoint.latest(d)
+        if path is None:
+            status.append(ProgramStatus())
+            continue
+        meta = checkpoint.read_meta(path)
+        diff = _config_diff(meta.get("config", {}), to_dict(prog.cfg))
+        if diff:
+            raise checkpoint.CheckpointError(
+                f"checkpoint {path} was written for another config than program {n} of this sweep "
+                f"({'; '.join(diff[:3])})"
+            )
+        steps, chunk = int(meta["env_steps"]), int(meta["chunk"])
+        status.append(ProgramStatus(steps, chunk, path, steps >= total))
+    if any(s.env_steps for s in status) and not _csv_header(os.path.join(out, "eval.csv")):
+        raise ConfigError(
+            f"--resume: {out}/eval.csv is missing although programs have checkpoints; "
+            "the sweep's rows cannot be continued (start a new sweep in another --out)"
+        )
+    return status
+
+
+def _csv_header(path: str) -> list[str]:
+    if not os.path.exists(path):
+        return []
+    with open(path, newline="") as f:
+        return next(csv.reader(f), [])
+
+
+def _drop_rows_after(path: str, limit: dict[int, int]) -> dict[int, float]:
+    """Keep the header and every row but those of a point in ``limit`` past its env step (and torn
+    rows of a killed writer); returns the latest kept ``wall_time_s`` of each point in ``limit``."""
+    if not os.path.exists(path):
+        return {}
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return {}
+    header, body = rows[0], rows[1:]
+    point, step, wall = header.index("point"), header.index("env_steps"), header.index("wall_time_s")
+    kept, walls = [], {}
+    for r in body:
+        if len(r) != len(header):
+            continue
+        i = int(r[point])
+        if i in limit:
+            if int(r[step]) > limit[i]:
+                continue
+            walls[i] = max(walls.get(i, 0.0), float(r[wall]))
+        kept.append(r)
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        csv.writer(f).writerows([header, *kept])
+    os.replace(tmp, path)
+    return walls
+
+
 def run_sweep(
     p: Plan,
     out: str,
@@ -240,24 +466,70 @@ def run_sweep(
     on_eval: Callable[[int, list[dict[str, Any]]], None] | None = None,
     early_at: int | None = None,
     on_program_end: Callable[[int], None] | None = None,
-) -> list[dict[str, Any]]:
-    """Run every program of ``p`` into the sweep directory ``out``; returns the summary rows."""
+    resume: bool = False,
+    should_stop: Callable[[], bool] | None = None,
+) -> list[dict[str, Any]] | None:
+    """Run every program of ``p`` into the sweep directory ``out``; returns the summary rows.
+
+    Every program checkpoints into ``program_dir(out, n)`` (every ``train.checkpoint_interval`` env
+    steps and at its end) and writes ``done.json`` when finished. ``resume``: continue the sweep in
+    ``out`` (``check_resume`` first; ``p`` must keep its split): finished programs are skipped, a
+    started one continues from its newest checkpoint (its rows past it are dropped: the run repeats
+    them), the others run normally. ``should_stop()`` is asked after every chunk; when it says True
+    the running program checkpoints and the sweep returns None (resume it later).
+    """
+    from . import checkpoint
     from .logging import RunWriter
     from .train import compile_program, run
 
-    with open(os.path.join(out, "sweep.json"), "w") as f:
-        info = describe_plan(p)
-        info["points"] = [
-            {"point": i, **pt, "config": to_dict(c)} for i, (pt, c) in enumerate(zip(p.points, p.configs))
-        ]
-        json.dump(info, f, indent=1, default=str)
+    eval_path = os.path.join(out, "eval.csv")
+    if resume:
+        partition = check_resume(out, p)
+        if partition != [prog.points for prog in p.programs]:
+            raise ConfigError(
+                f"--resume {out}: the sweep there ran the programs {partition}, this plan splits the points "
+                f"into {[prog.points for prog in p.programs]}: plan with partition= those of sweep.json"
+            )
+        status = resume_status(out, p)
+    else:
+        # A new sweep (e.g. --overwrite of an old one) must not find that sweep's checkpoints.
+        shutil.rmtree(os.path.join(out, PROGRAMS_DIR), ignore_errors=True)
+        with open(os.path.join(out, "sweep.json"), "w") as f:
+            info = describe_plan(p)
+            info["resumable"] = RESUME_FORMAT
+            info["points"] = [
+                {"point": i, **pt, "config": to_dict(c)} for i, (pt, c) in enumerate(zip(p.points, p.configs))
+            ]
+            json.dump(info, f, indent=1, default=str)
+        status = [ProgramStatus() for _ in p.programs]
+    truncated = not resume
     for n, prog in enumerate(p.programs):
+        if status[n].complete:
+            continue
+        if should_stop is not None and should_stop():
+            return None
         if on_program:
             on_program(n, prog)
-        writer = RunWriter(out, prog.cfg, labels=_labels(p, prog), append=n > 0)
         program = compile_program(prog.cfg, prog.hparams if p.vmapped_keys else None)
         if not p.vmapped_keys and len(prog.points) > 1:
             raise AssertionError("a program without vmapped keys holds exactly one point")
+        start = None
+        if status[n].checkpoint:  # restored before any row is dropped
+            template = jax.eval_shape(program.init, program.keys())
+            start = (checkpoint.restore(status[n].checkpoint, template), status[n].chunk)
+        walls: dict[int, float] = {}
+        if not truncated:  # rows of unfinished programs past their checkpoints: the runs repeat them
+            limit = {i: s.env_steps for s, q in zip(status, p.programs) if not s.complete for i in q.points}
+            for name in ("eval.csv", "train.csv"):
+                for i, w in _drop_rows_after(os.path.join(out, name), limit).items():
+                    walls[i] = max(walls.get(i, 0.0), w)
+            truncated = True
+        append = n > 0 or (resume and bool(_csv_header(eval_path)))
+        writer = RunWriter(out, prog.cfg, labels=_labels(p, prog), append=append)
+        if start is not None:  # wall_time_s continues where the program stopped
+            writer.start -= max((walls.get(i, 0.0) for i in prog.points), default=0.0)
+        total = prog.cfg.train.num_env_steps
+        pdir = program_dir(out, n)
 
         def chunk_cb(env_steps, row, sps, writer=writer):
             writer.train_row(env_steps, row, sps)
@@ -269,12 +541,33 @@ def run_sweep(
             if on_eval:
                 on_eval(env_steps, rows)
 
+        def checkpoint_cb(state, chunks_done, env_steps, cfg=prog.cfg, pdir=pdir, total=total):
+            checkpoint.save(pdir, state, cfg, chunks_done, env_steps, keep=1 if env_steps >= total else 2)
+
         try:
-            run(prog.cfg, on_chunk=chunk_cb, on_eval=eval_cb, program=program)
+            run(
+                prog.cfg,
+                on_chunk=chunk_cb,
+                on_eval=eval_cb,
+                program=program,
+                on_checkpoint=checkpoint_cb,
+                start=start,
+                should_stop=should_stop,
+            )
         finally:
             writer.close()
             if on_program_end:
                 on_program_end(n)
+        latest = checkpoint.latest(pdir)
+        if latest is None or checkpoint.read_meta(latest)["env_steps"] < total:
+            return None  # stopped by should_stop at a checkpoint
+        done = {"program": n, "points": prog.points, "env_steps": total, "config": to_dict(prog.cfg)}
+        tmp = os.path.join(pdir, DONE_FILE + ".tmp")
+        with open(tmp, "w") as f:
+            json.dump(done, f, indent=1, default=str)
+        os.replace(tmp, os.path.join(pdir, DONE_FILE))
+        if should_stop is not None and should_stop():
+            return None
     rows = summarize_sweep(out, p, early_at)
     write_summary(out, p, rows)
     return rows

@@ -1,13 +1,19 @@
-"""Sweeps: grid parsing, grouping by structural keys, the memory planner, and that a vmapped sweep
-point trains exactly like a run of its own config."""
+"""Sweeps: grid parsing, grouping by structural keys, the memory planner, that a vmapped sweep
+point trains exactly like a run of its own config, and --resume of an interrupted sweep."""
 
+import csv
 import json
+import os
+import re
+import shutil
+import signal
+import time
 
 import jax
 import numpy as np
 import pytest
 
-from mjxrl import results, sweep
+from mjxrl import checkpoint, results, sweep, train
 from mjxrl.cli import main
 from mjxrl.config import ConfigError, resolve
 from mjxrl.train import compile_program, run
@@ -75,6 +81,15 @@ def test_planner_splits_refuses_and_matches_the_measured_buffer():
     assert [q.points for q in small.programs] == [[0, 1], [2]]
     with pytest.raises(ConfigError, match="lower buffer.capacity or --seeds"):
         sweep.plan("point", "sac", grid, 2, sets=sets, budget_bytes=p.bytes_per_entry)
+    # A resumed sweep keeps the split it ran with (partition=), if every program still fits.
+    kept = sweep.plan("point", "sac", grid, 2, sets=sets, budget_bytes=2**40, partition=[[0, 1], [2]])
+    assert [q.points for q in kept.programs] == [[0, 1], [2]]
+    with pytest.raises(ConfigError, match=r"program 0 \(3 points x 2 seeds\).*raise --memory-fraction"):
+        sweep.plan(
+            "point", "sac", grid, 2, sets=sets, budget_bytes=4 * p.bytes_per_entry, partition=[[0, 1, 2]]
+        )
+    with pytest.raises(ConfigError, match="do not split the 3 points"):
+        sweep.plan("point", "sac", grid, 2, sets=sets, budget_bytes=2**40, partition=[[0, 1]])
 
 
 @pytest.fixture(scope="module")
@@ -136,3 +151,120 @@ def test_cli_dry_run_and_errors(tmp_path, capsys):
     argv = [a for a in argv if a != "--dry-run"]
     assert main([*argv, "--grid", "algo.tau=0.01", "--out", str(tmp_path / "taken")]) == 2
     assert (tmp_path / "taken" / "eval.csv").read_text() == "keep me"
+
+
+# Resuming: two programs (one per width) x two vmapped learning rates x two seeds, 400 steps in
+# chunks of 100, an evaluation after every chunk, checkpoints every 200.
+RESUME_ARGS = ["sweep", "--env", "point", "--algo", "sac", "--seeds", "2", "--steps", "400", "--quiet"]
+RESUME_ARGS += ["--grid", "algo.hidden_sizes=[16,16],[32,32]", "--grid", "algo.critic_lr=1e-3,1e-4"]
+for _s in ("train.log_interval=100", "train.eval_interval=100", "train.checkpoint_interval=200"):
+    RESUME_ARGS += ["--set", _s]
+for _s in ("train.eval_episodes=2", "algo.warmup_steps=100", "algo.update_after=100"):
+    RESUME_ARGS += ["--set", _s]
+TIMING = {"wall_time_s", "env_steps_per_s"}
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
+
+
+def _hook_run(monkeypatch, fire):
+    """Wrap train.run (which run_sweep calls): record (width, first chunk) of each program run and
+    call ``fire(width, env_steps)`` after every chunk has been logged."""
+    calls = []
+
+    def hooked(cfg, on_chunk=None, start=None, **kw):
+        width = cfg.algo.hidden_sizes[0]
+        calls.append((width, start[1] if start else 0))
+
+        def chunk(steps, row, sps):
+            on_chunk(steps, row, sps)
+            fire(width, steps)
+
+        return run(cfg, on_chunk=chunk, start=start, **kw)  # the real train.run
+
+    monkeypatch.setattr(train, "run", hooked)
+    return calls
+
+
+def test_interrupted_sweep_resumes_to_the_uninterrupted_files(tmp_path, monkeypatch, capsys):
+    full, cut = tmp_path / "full", tmp_path / "cut"
+
+    # The uninterrupted sweep. A copy of its directory taken right after program 1 logged its 300-step
+    # chunk is what a SIGKILL at that moment leaves: program 0 finished, program 1 checkpointed at 200
+    # env steps and its eval.csv / train.csv rows at 300 past that checkpoint.
+    def kill_here(width, steps):
+        if width == 32 and steps == 300:
+            shutil.copytree(full, cut)
+
+    calls = _hook_run(monkeypatch, kill_here)
+    assert main([*RESUME_ARGS, "--out", str(full)]) == 0
+    assert calls == [(16, 0), (32, 0)]
+    assert (full / "programs" / "1" / "done.json").exists()
+    assert (cut / "programs" / "0" / "done.json").exists()
+    assert not (cut / "programs" / "1" / "done.json").exists()
+    assert checkpoint.read_meta(checkpoint.latest(str(cut / "programs" / "1")))["env_steps"] == 200
+    for name in ("eval.csv", "train.csv"):
+        assert max(int(r["env_steps"]) for r in _rows(cut / name) if r["point"] in "23") == 300
+    with open(cut / "train.csv", "a") as f:
+        f.write("3,[32")  # and a row torn by the kill
+
+    # Resumed: the finished program 0 is skipped, program 1 continues from its checkpoint (chunk 2).
+    # SIGTERM after its 300-step chunk: it checkpoints at that chunk boundary and exits with 143.
+    def term(width, steps):
+        if steps == 300:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.01)
+
+    calls = _hook_run(monkeypatch, term)
+    assert main([*RESUME_ARGS, "--out", str(cut), "--resume"]) == 128 + signal.SIGTERM
+    assert f"--out {cut} --resume" in capsys.readouterr().err
+    assert calls == [(32, 2)]
+    assert checkpoint.read_meta(checkpoint.latest(str(cut / "programs" / "1")))["env_steps"] == 300
+
+    # Resumed again: program 1 finishes from chunk 3, and the files equal the uninterrupted sweep's.
+    calls = _hook_run(monkeypatch, lambda width, steps: None)
+    assert main([*RESUME_ARGS, "--out", str(cut), "--resume"]) == 0
+    assert calls == [(32, 3)]
+    for name in ("eval.csv", "train.csv", "summary.csv"):
+        assert _rows(cut / name) == _rows(full / name), name  # same rows, none duplicated or missing
+    assert len(json.loads((cut / "run.json").read_text())["sessions"]) == 3
+
+
+def _snapshot(root):
+    return {str(f.relative_to(root)): f.read_bytes() for f in sorted(root.rglob("*")) if f.is_file()}
+
+
+def test_resume_refuses_another_sweep_and_leaves_files_alone(swept, tmp_path, monkeypatch, capsys):
+    src, p, _ = swept
+    out = tmp_path / "sweep"
+    shutil.copytree(src, out)
+    before = _snapshot(out)
+    argv = ["sweep", "--env", "point", "--algo", "sac", "--seeds", "2", "--out", str(out), "--quiet"]
+    argv += sum((["--set", s] for s in TINY), [])
+    same = ["--grid", "algo.critic_lr=1e-3,1e-4"]
+    refused = [
+        (["--grid", "algo.critic_lr=1e-3,3e-4"], "the grid differs.*--grid algo.critic_lr=0.001,0.0001"),
+        (["--grid", "algo.tau=0.005,0.01"], "the grid differs"),
+        ([*same, "--set", "algo.gamma=0.9"], r"point 0 differs.*algo.gamma: 0.99 in the sweep, 0.9 here"),
+        ([*same, "--algo", "td3"], "algo.name"),
+        ([*same, "--seeds", "3"], "--seeds 3 differs from the sweep's 2"),
+        ([*same, "--overwrite"], "give one or the other"),
+    ]
+    for extra, message in refused:
+        assert main([*argv, *extra, "--resume"]) == 2, extra
+        err = capsys.readouterr().err
+        assert re.search(message, err), err
+        assert "a resume needs the same" in err or "--overwrite" in extra
+        assert _snapshot(out) == before
+    (tmp_path / "empty").mkdir()
+    assert main([*argv, *same, "--resume", "--out", str(tmp_path / "empty")]) == 2
+    assert "no sweep.json" in capsys.readouterr().err
+
+    # The same command resumes the finished sweep: nothing is compiled or rerun, the rows stay.
+    monkeypatch.setattr(train, "compile_program", lambda *a, **k: pytest.fail("a finished program reran"))
+    assert main([*argv, *same, "--resume"]) == 0
+    after = _snapshot(out)
+    for name in ("eval.csv", "train.csv", "sweep.json", "summary.csv"):
+        assert after[name] == before[name], name
