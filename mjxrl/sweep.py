@@ -44,6 +44,7 @@ class SweepProgram:
     cfg: Config  # the group's config (structural values applied)
     points: list[int]  # indices into Plan.points
     hparams: list[dict[str, float]]  # vmappable values of each of those points
+    bytes_per_entry: int = 0  # estimated device bytes of one (point, seed) entry of this program
 
 
 @dataclasses.dataclass
@@ -54,7 +55,7 @@ class Plan:
     points: list[dict[str, Any]]  # every point's swept values, in grid order
     configs: list[Config]  # every point's fully resolved config
     programs: list[SweepProgram]
-    bytes_per_entry: int  # estimated device bytes of one (point, seed) entry
+    bytes_per_entry: int  # the largest program's estimated device bytes of one (point, seed) entry
     budget_bytes: int
 
 
@@ -183,14 +184,16 @@ def plan(
         points.append(point)
         configs.append(cfg)
     budget = budget_bytes if budget_bytes is not None else device_budget(memory_fraction)
-    per_entry = 0
     groups: dict[str, list[int]] = {}
     for i, point in enumerate(points):
         groups.setdefault(repr([point[k] for k in structural]), []).append(i)
+    # One estimate per structural group: its members share every shape.
+    group_bytes = {key: entry_bytes(configs[members[0]]) for key, members in groups.items()}
+    group_of = {i: key for key, members in groups.items() for i in members}
     parts: list[list[int]] = []
     if partition is None:
-        for members in groups.values():
-            per_entry = entry_bytes(configs[members[0]])
+        for key, members in groups.items():
+            per_entry = group_bytes[key]
             fit = budget // max(per_entry * num_seeds, 1)
             if fit < 1:
                 raise ConfigError(
@@ -201,7 +204,6 @@ def plan(
                 )
             parts += [members[start : start + fit] for start in range(0, len(members), fit)]
     else:
-        group_of = {i: key for key, members in groups.items() for i in members}
         parts = [[int(i) for i in part] for part in partition]
         flat = sorted(i for part in parts for i in part)
         if flat != list(range(len(points))) or any(len({group_of[i] for i in part}) != 1 for part in parts):
@@ -210,8 +212,7 @@ def plan(
                 "equal structural values"
             )
         for n, part in enumerate(parts):
-            per_entry = entry_bytes(configs[part[0]])
-            need = per_entry * num_seeds * len(part)
+            need = group_bytes[group_of[part[0]]] * num_seeds * len(part)
             if need > budget:
                 raise ConfigError(
                     f"program {n} ({len(part)} points x {num_seeds} seeds) needs about "
@@ -222,11 +223,15 @@ def plan(
     first = {i: members[0] for members in groups.values() for i in members}
     programs = [  # a program's config is its group's first point's (the vmapped values are leaves)
         SweepProgram(
-            configs[first[part[0]]], part, [{k: float(_get(configs[i], k)) for k in vmapped} for i in part]
+            configs[first[part[0]]],
+            part,
+            [{k: float(_get(configs[i], k)) for k in vmapped} for i in part],
+            group_bytes[group_of[part[0]]],
         )
         for part in parts
     ]
-    return Plan(grid, vmapped, structural, points, configs, programs, per_entry, budget)
+    largest = max(prog.bytes_per_entry for prog in programs)
+    return Plan(grid, vmapped, structural, points, configs, programs, largest, budget)
 
 
 def describe_plan(p: Plan) -> dict[str, Any]:
@@ -243,7 +248,7 @@ def describe_plan(p: Plan) -> dict[str, Any]:
                 "points": prog.points,
                 "structural": {k: p.points[prog.points[0]][k] for k in p.structural_keys},
                 "entries": len(prog.points) * seeds,
-                "estimated_bytes": len(prog.points) * seeds * p.bytes_per_entry,
+                "estimated_bytes": len(prog.points) * seeds * prog.bytes_per_entry,
             }
             for prog in p.programs
         ],

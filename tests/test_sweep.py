@@ -268,3 +268,12 @@ def test_resume_refuses_another_sweep_and_leaves_files_alone(swept, tmp_path, mo
     after = _snapshot(out)
     for name in ("eval.csv", "train.csv", "sweep.json", "summary.csv"):
         assert after[name] == before[name], name
+
+
+def test_planner_estimates_each_program_with_its_own_shapes():
+    """A swept buffer.capacity (structural) gives each program its own per-entry estimate."""
+    p = sweep.plan("point", "sac", {"buffer.capacity": [1000, 4000]}, 2, sets=TINY, budget_bytes=2**40)
+    assert p.structural_keys == ["buffer.capacity"] and len(p.programs) == 2
+    small, large = (q["estimated_bytes"] for q in sweep.describe_plan(p)["programs"])
+    assert large == 4 * small > 0
+    assert p.bytes_per_entry * 2 == large
