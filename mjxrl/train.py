@@ -349,15 +349,19 @@ def entry_mesh(num_entries: int, wanted: int = 0) -> jax.sharding.Mesh | None:
     return jax.sharding.Mesh(np.asarray(devices[:count]), ("seeds",))
 
 
-def compile_program(cfg: Config, points: list[dict[str, float]] | None = None) -> Program:
+def compile_program(
+    cfg: Config, points: list[dict[str, float]] | None = None, components: Components | None = None
+) -> Program:
     """jit(vmap) the init, chunk and evaluation functions of ``cfg`` (compiled lazily on first call).
 
     ``points``: swept values, one dict per sweep point (keys from ``config.vmappable_keys()``); the
     vmapped axis is then points x seeds (point-major). None: the plain run of ``cfg``.
+    ``components``: ``build(cfg)`` with parts replaced (e.g. a wrapped training env); default
+    ``build(cfg)``.
     With several devices (``train.devices``), every state leaf's leading (entry) axis is sharded
     over a ``seeds`` mesh axis; entries never communicate, so each device runs its slice.
     """
-    c = build(cfg)
+    c = components if components is not None else build(cfg)
     seeds = np.arange(cfg.train.num_seeds)
     if points:
         entry_seeds = np.tile(seeds, len(points))

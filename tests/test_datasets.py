@@ -455,6 +455,135 @@ def test_oracle_rollout_by_hand():
         generate.dataset_from_oracle_rollout({k: v[:9] for k, v in rec.items()}, 3, 5, g)
 
 
+# ------------------------------------------------------------ oracle of training batches
+
+#: A deterministic DDPG training batch (sigma 0) whose continuations an independent rollout can redo.
+ORACLE_SETS = [
+    "algo.hidden_sizes=[16,16]",
+    "buffer.batch_size=32",
+    "algo.warmup_steps=100",  # the cut at step 60 is continued with uniform actions (warm-up rule)
+    "algo.update_after=201",  # no update in the first chunk: the learner at step 0 is the one at 200
+    "train.eval_interval=2000",
+    "train.log_interval=200",  # 5 chunks: boundaries at 0, 200, ..., 1000
+    "train.checkpoint_interval=200",  # on_checkpoint after every chunk: the learner at each boundary
+    "env.episode_length=60",  # time-limit cuts at 60, 120, ..., 960, then a 40-step last episode
+]
+
+
+def nearest_boundary(cut: int, chunk: int) -> int:
+    """The chunk boundary nearest to a time-limit cut at run step ``cut`` (ties: the earlier one)."""
+    lo = (cut - 1) // chunk * chunk  # the cut's chunk is (lo, lo + chunk]
+    return lo if cut - lo <= lo + chunk - cut else lo + chunk
+
+
+def test_training_oracle_continuations():
+    """Training batch + oracle: each cut is continued from its recorded state by the learner of the
+    nearest chunk boundary; MuJoCo's C stepping with that learner's parameters gives the same return."""
+    cfg = generate.training_config("point", "ddpg", STEPS, 2, sigma=0.0, sets=ORACLE_SETS)
+    oracle = generate.TrainingOracle(cfg, ORACLE_HORIZON, ORACLE_GAMMA)
+    assert oracle.slots == 4  # ceil(200 / 60) cuts per env and chunk at most
+    learners = {}
+
+    def keep(state, chunks, env_steps):
+        learners[env_steps] = jax.tree.map(np.asarray, state.learner)
+
+    state, evals = train.run(cfg, program=oracle.program, on_checkpoint=keep)
+    oracle.finish(state)
+    results = generate.training_datasets(state, cfg, evals, oracle)
+    learners[0] = learners[200]  # update_after=201: chunk 0 made no update
+    c = train.build(cfg)
+    cuts = [*range(60, STEPS, 60), STEPS]
+    for s, (ds, meta) in enumerate(results):
+        ends = np.flatnonzero(ds.truncated | ds.terminated)
+        assert not ds.terminated.any() and ds.size == STEPS
+        np.testing.assert_array_equal(ds.timestep[ends], [59] * 16 + [39])
+        # One value per episode, on its every row, on every truncated episode; never 0 here.
+        np.testing.assert_array_equal(ds.continuation, np.repeat(ds.continuation[ends], np.diff([-1, *ends])))
+        assert ds.continuation.dtype == np.float32 and np.all(ds.continuation < 0)
+        o = meta["oracle"]
+        assert (o["horizon"], o["gamma"], o["time_limit"]) == (ORACLE_HORIZON, ORACLE_GAMMA, 60)
+        assert (o["truncated_episodes"], o["time_limit_cuts"], o["collection_cuts"]) == (17, 16, 1)
+        assert o["continuation_steps"] == 16 * 40 + 60 and o["env_steps"] == STEPS + 16 * 40 + 60
+        assert o["nonfinite_continuations"] == 0 and o["chunk_env_steps"] == 200
+        assert o["cut_env_steps"] == cuts
+        assert o["policy_env_steps"] == [nearest_boundary(t, 200) for t in cuts[:-1]] + [STEPS]
+        assert o["policy_lag_max_env_steps"] == o["policy_lag_bound_env_steps"] == 100
+        json.dumps(meta, allow_nan=False)
+        # The independent continuation: the point task's full state is its observation (qpos ++ qvel).
+        differs = 0
+        for n, r in enumerate(ends):
+            used = o["policy_env_steps"][n]
+            steps = ORACLE_HORIZON - (int(ds.timestep[r]) + 1)
+            expected = continue_by_mujoco(
+                c, seed_learner(learners[used], s), ds.next_obs[r], steps, ORACLE_GAMMA
+            )
+            if n == 0:  # run steps 60-99 are warm-up steps: uniform actions, not the policy
+                assert abs(ds.continuation[r] - expected) > 0.1
+                continue
+            np.testing.assert_allclose(ds.continuation[r], expected, rtol=1e-4, atol=1e-4)
+            # The learner matters: the other boundary's (not also an unchanged one) gives another return.
+            other = used + 200 if used < o["cut_env_steps"][n] else used - 200
+            if n < 16 and max(used, other) > 200 and differs < 3:
+                alt = continue_by_mujoco(
+                    c, seed_learner(learners[other], s), ds.next_obs[r], steps, ORACLE_GAMMA
+                )
+                differs += abs(alt - expected) > 1e-3
+        assert differs >= 3
+    assert not np.array_equal(results[0][0].continuation, results[1][0].continuation)
+
+
+def tail(value, obs, episode_step=3, nonfinite=False, steps=2, tick=10):
+    return generate.Tail(value, nonfinite, steps, np.asarray(obs, np.float32), episode_step, tick + 1, tick)
+
+
+def test_training_continuations_by_hand():
+    """Which episodes of a training batch get which continuation (time limit T = 3, two envs)."""
+    # env 0 (rows 0-11): A a time-limit cut, B terminated, C cut before a step the NaN guard dropped,
+    # D a time-limit cut, E the last, partial episode (continued from the final state). env 1 (rows
+    # 12-23): three time-limit cuts (the third's continuation blew up), a cut before a dropped step,
+    # a last episode whose final step was dropped (no final state).
+    ts = [0, 1, 2, 0, 1, 0, 1, 0, 1, 2, 0, 1] + [0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1, 0]
+    term = np.zeros(24, bool)
+    term[4] = True
+    trunc = np.zeros(24, bool)
+    trunc[[2, 6, 9, 11, 14, 17, 20, 22, 23]] = True
+    next_obs = np.arange(24, dtype=np.float32)[:, None] + 0.5
+    ds = Dataset(
+        obs=next_obs - 0.5,
+        action=np.zeros((24, 1), np.float32),
+        reward=np.ones(24, np.float32),
+        next_obs=next_obs,
+        terminated=term,
+        truncated=trunc,
+        timestep=np.asarray(ts, np.int32),
+    )
+    tails = [
+        [tail(-1.0, [2.5]), tail(-2.0, [9.5], tick=30)],
+        [tail(-3.0, [14.5]), tail(-4.0, [17.5]), tail(-5.0, [20.5], nonfinite=True)],
+    ]
+    finals = [tail(-7.0, [11.5], episode_step=2, steps=4, tick=12), None]
+    cont, stats = generate.training_continuations(ds, 2, 3, tails, finals)
+    np.testing.assert_array_equal(
+        cont, [-1] * 3 + [0] * 4 + [-2] * 3 + [-7] * 2 + [-3] * 3 + [-4] * 3 + [-5] * 3 + [0] * 3
+    )
+    assert (stats["truncated_episodes"], stats["time_limit_cuts"], stats["collection_cuts"]) == (9, 5, 1)
+    assert stats["nonfinite_continuations"] == 4  # C, env 1's blown continuation, its last two episodes
+    assert stats["continuation_steps"] == 5 * 2 + 4
+    assert stats["cut_env_steps"] == [20, None, 60, 24, 20, 20, 20, None, None]  # ticks x 2 envs
+    assert stats["policy_env_steps"] == [22, None, 62, 26, 22, 22, 22, None, None]
+    assert stats["policy_lag_max_env_steps"] == 2 and stats["continuation_mean"] == pytest.approx(-22 / 9)
+    # Mismatches are internal errors, never silently misassigned continuations.
+    bad = [[tail(-1.0, [2.25]), tails[0][1]], tails[1]]
+    with pytest.raises(generate.GenerationError, match="row 2 starts from another state"):
+        generate.training_continuations(ds, 2, 3, bad, finals)
+    with pytest.raises(generate.GenerationError, match=r"1 continuation\(s\) have no time-limit cut"):
+        generate.training_continuations(ds, 2, 3, [tails[0], [*tails[1], tails[1][0]]], finals)
+    with pytest.raises(generate.GenerationError, match="cut at row 9 has no continuation"):
+        generate.training_continuations(ds, 2, 3, [tails[0][:1], tails[1]], finals)
+    with pytest.raises(generate.GenerationError, match="final state is 3 steps into its episode"):
+        generate.training_continuations(ds, 2, 3, tails, [tail(-7.0, [11.5]), None])
+
+
 # --------------------------------------------------------------------------------- formats
 
 
@@ -795,6 +924,49 @@ def test_cli_execution(sac_run, small_chunks, tmp_path, capsys):
     assert not (tmp_path / "exec-seed9.hdf5").exists()
 
 
+def test_cli_training_oracle_and_offline_bail(trained, tmp_path, capsys, monkeypatch):
+    """--kind training --oracle-horizon: the same stream as without the oracle (DDPG sigma 0.5), a
+    continuation on every (time-limit) truncated episode, and `mjxrl offline --set algo.returns=oracle`
+    trains BAIL on it."""
+    from mjxrl.offline import offline_cli
+
+    monkeypatch.setattr(generate, "COMPILER_OPTIONS", FAST_COMPILE)
+    out = tmp_path / "point-ddpg-oracle.hdf5"
+    argv = ["generate", "--kind", "training", *TRAIN_ARGS, "--out", str(out), "--quiet"]
+    argv += [*sum((["--set", s] for s in SETS), []), "--oracle-horizon", str(ORACLE_HORIZON)]
+    assert cli([*argv, "--oracle-gamma", str(ORACLE_GAMMA)]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [line["oracle"]["truncated_episodes"] for line in lines] == [20, 20]
+    paths = [tmp_path / "point-ddpg-oracle-seed0.hdf5", tmp_path / "point-ddpg-oracle-seed1.hdf5"]
+    for (plain, _), path in zip(trained[2], paths):
+        ds, meta = io.load(str(path))
+        fields_equal(ds._replace(continuation=None), plain)  # the oracle leaves the stream as it is
+        ends = np.flatnonzero(ds.truncated)
+        np.testing.assert_array_equal(ends, np.arange(EPISODE - 1, STEPS, EPISODE))  # all time-limit cuts
+        np.testing.assert_array_equal(ds.continuation, np.repeat(ds.continuation[ends], EPISODE))
+        assert np.all(ds.continuation < 0)  # point's rewards are negative
+        o = meta["oracle"]
+        assert (o["gamma"], o["horizon"], o["time_limit_cuts"], o["collection_cuts"]) == (0.9, 100, 20, 0)
+        assert (
+            o["continuation_steps"] == 20 * 50 and o["policy_lag_bound_env_steps"] == 250
+        )  # 500-step chunks
+        assert max(abs(p - c) for p, c in zip(o["policy_env_steps"], o["cut_env_steps"])) <= 250
+    monkeypatch.setattr(loop, "COMPILER_OPTIONS", FAST_COMPILE)
+    run = tmp_path / "bail"
+    sets = [
+        "algo.hidden_sizes=[8]",
+        "algo.envelope_hidden_sizes=[8]",
+        "algo.batch_size=50",
+        "algo.envelope_epochs=1",
+    ]
+    sets += ["algo.returns=oracle", f"algo.gamma={ORACLE_GAMMA}"]
+    args = ["--dataset", str(paths[0]), "--algo", "bail", "--seeds", "1", "--epochs", "2", "--out", str(run)]
+    assert offline_cli.main([*args, "--quiet", *sum((["--set", s] for s in sets), [])]) == 0
+    score = json.load(open(run / "score.json"))
+    assert score["algo"] == "bail" and np.isfinite(score["score_mean"])
+    assert json.load(open(run / "config.json"))["algo"]["returns"] == "oracle"
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
@@ -810,8 +982,27 @@ def test_cli_execution(sac_run, small_chunks, tmp_path, capsys):
         (["--kind", "execution", "--run", "RUN", "--sigma", "0", "--env", "point"], "takes env, algo"),
         (["--kind", "execution", "--run", "/nonexistent", "--sigma", "0"], "does not exist"),
         (
-            ["--kind", "training", "--env", "point", "--algo", "ddpg", "--oracle-horizon", "2000"],
-            "apply to --kind execution only: a training batch's policy changes at every update",
+            ["--kind", "training", "--env", "point", "--algo", "ddpg", "--oracle-horizon", "50"],
+            "--oracle-horizon 50 must exceed the run's time limit of 50 steps",
+        ),
+        (
+            [
+                "--kind",
+                "training",
+                "--env",
+                "point",
+                "--algo",
+                "ddpg",
+                "--oracle-horizon",
+                "99",
+                "--oracle-gamma",
+                "2",
+            ],
+            "--oracle-gamma 2 must be in [0, 1]",
+        ),
+        (
+            ["--kind", "training", "--env", "point", "--algo", "ddpg", "--oracle-gamma", "0.9"],
+            "needs --oracle-horizon",
         ),
         (
             ["--kind", "execution", "--run", "RUN", "--sigma", "0", "--oracle-gamma", "0.9"],

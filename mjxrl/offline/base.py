@@ -28,7 +28,7 @@ class Dataset(NamedTuple):
     ``continuation`` (optional; None for most datasets) carries the oracle of section 5.3.3: on every
     row of an episode that ends ``truncated``, the discounted return ``sum_k gamma^k r_{T+1+k}`` that
     the generating policy earned when the env was continued from that episode's last state
-    (``mjxrl dataset generate --kind execution --oracle-horizon 2000``; ``gamma`` is in the
+    (``mjxrl dataset generate --kind execution|training --oracle-horizon 2000``; ``gamma`` is in the
     dataset's metadata, ``meta["oracle"]["gamma"]``). One value per episode, repeated on its rows so
     that every leaf stays [D, ...]; 0 on terminated episodes (unused there).
     """

@@ -27,9 +27,12 @@ D4RL-layout .hdf5 files (--out ending in .hdf5/.h5).
                     a run's newest checkpoint or one RUN/checkpoints/step_<N> folder; one per seed:
     mjxrl dataset generate --kind execution --run runs/hopper-sac --sigma 0 --out data/hopper-sac-exec-v0
   with oracle continuation returns (section 5.3.3: each time-limit episode continued to 2000 steps by
-  the same policy; for `mjxrl offline --set algo.returns=oracle`; execution batches only):
+  the same policy; for `mjxrl offline --set algo.returns=oracle`; training batches: by the learner
+  of the nearest chunk boundary, at most train.log_interval / 2 env steps away):
     mjxrl dataset generate --kind execution --run runs/hopper-sac --sigma 0 --oracle-horizon 2000 \\
         --out data/hopper-sac-exec-oracle-v0
+    mjxrl dataset generate --kind training --env hopper --algo ddpg --sigma 0.5 --oracle-horizon 2000 \\
+        --out data/hopper-ddpg0.5-oracle-v0
   inspect / convert:
     mjxrl dataset info data/hopper-ddpg0.5-seed0-v0
     mjxrl dataset convert data/hopper-ddpg0.5-seed0-v0 data/hopper-ddpg0.5-seed0.hdf5
@@ -110,16 +113,17 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "leave each env at least one full episode)",
     )
     ex.add_argument("--policy-seed", type=int, default=0, help="which of the run's seeds acts (default 0)")
-    ex.add_argument(
+    gen.add_argument(
         "--oracle-horizon",
         type=int,
         metavar="H",
         help="also record oracle continuation returns (thesis 5.3.3: H = 2000): every episode cut at the "
         "time limit, or by the end of the data, is continued by the same policy to H steps and the "
         "discounted return of the continuation is stored (for algo.returns=oracle); costs up to H / "
-        "time-limit times the env steps. Execution batches only",
+        "time-limit times the env steps. Training batches: continued between chunks by the learner of "
+        "the nearest chunk boundary (at most train.log_interval / 2 env steps from the cut)",
     )
-    ex.add_argument(
+    gen.add_argument(
         "--oracle-gamma",
         type=float,
         metavar="GAMMA",
@@ -179,16 +183,19 @@ def _summary(path: str, ds: Any, meta: dict[str, Any]) -> str:
     return json.dumps(summary)
 
 
+def _check_oracle_args(args: argparse.Namespace) -> None:
+    """--oracle-horizon/--oracle-gamma on their own (the horizon against the time limit comes later)."""
+    if args.oracle_gamma is not None and args.oracle_horizon is None:
+        _usage("--oracle-gamma needs --oracle-horizon H (the thesis: 2000)")
+    if args.oracle_horizon is not None and args.oracle_horizon < 2:
+        _usage(f"--oracle-horizon {args.oracle_horizon} must exceed the run's time limit (thesis: 2000)")
+    if args.oracle_gamma is not None and not 0.0 <= args.oracle_gamma <= 1.0:
+        _usage(f"--oracle-gamma {args.oracle_gamma:g} must be in [0, 1]")
+
+
 def _generate_training(args: argparse.Namespace) -> int:
     from . import generate, io
 
-    if args.oracle_horizon is not None or args.oracle_gamma is not None:
-        _usage(
-            "--oracle-horizon/--oracle-gamma apply to --kind execution only: a training batch's policy "
-            "changes at every update, and the online trainer keeps neither the learner nor the env's "
-            "physics state at each time-limit cut, so its episodes cannot be continued with the policy "
-            "that generated them; use algo.returns=augmented (eq. 5.17) on training batches"
-        )
     if args.run or args.num_envs is not None or args.policy_seed:
         _usage("--run/--num-envs/--policy-seed belong to --kind execution")
     if not args.env or not args.algo:
@@ -201,20 +208,29 @@ def _generate_training(args: argparse.Namespace) -> int:
             _usage(f"--sigma {args.sigma!r} is not a number (DDPG's exploration noise std, e.g. 0.5)")
     if args.steps < 1 or args.seeds < 1:
         _usage(f"--steps {args.steps} and --seeds {args.seeds} must be >= 1")
+    _check_oracle_args(args)
     sets = [*args.set, *([f"train.seed={args.seed}"] if args.seed is not None else [])]
     cfg = generate.training_config(args.env, args.algo, args.steps, args.seeds, sigma, sets, args.config)
+    gamma = generate.ORACLE_GAMMA if args.oracle_gamma is None else args.oracle_gamma
+    if args.oracle_horizon is not None:  # the horizon against the run's time limit, before training
+        generate.check_training_oracle(cfg, args.oracle_horizon, gamma)
     paths = output_paths(args.out, [cfg.train.seed + i for i in range(cfg.train.num_seeds)])
     for path in paths:  # refuse before hours of training, not after
         io.check_target(path, args.format, args.overwrite)
     progress = _progress(cfg.train.num_env_steps, cfg.train.num_seeds, args.quiet)
     if not args.quiet:
+        oracle = (
+            "" if args.oracle_horizon is None else f", cuts continued to {args.oracle_horizon} steps (oracle)"
+        )
         print(
             f"mjxrl dataset: training {cfg.algo.name} on {cfg.env.name} for {cfg.train.num_env_steps:,} "
-            f"steps, {cfg.train.num_seeds} seed(s) -> {', '.join(paths)}",
+            f"steps{oracle}, {cfg.train.num_seeds} seed(s) -> {', '.join(paths)}",
             file=sys.stderr,
         )
     try:
-        results = generate.generate_training(cfg, on_chunk=progress.chunk)
+        results = generate.generate_training(
+            cfg, on_chunk=progress.chunk, oracle_horizon=args.oracle_horizon, oracle_gamma=gamma
+        )
     finally:
         progress.finish()
     for path, (ds, meta) in zip(paths, results):
@@ -236,12 +252,7 @@ def _generate_execution(args: argparse.Namespace) -> int:
         _usage(f"--kind execution needs --sigma 0 (deterministic) or --sigma own (got {args.sigma!r})")
     if args.steps < 1 or args.seeds < 1:
         _usage(f"--steps {args.steps} and --seeds {args.seeds} must be >= 1")
-    if args.oracle_gamma is not None and args.oracle_horizon is None:
-        _usage("--oracle-gamma needs --oracle-horizon H (the thesis: 2000)")
-    if args.oracle_horizon is not None and args.oracle_horizon < 2:
-        _usage(f"--oracle-horizon {args.oracle_horizon} must exceed the run's time limit (thesis: 2000)")
-    if args.oracle_gamma is not None and not 0.0 <= args.oracle_gamma <= 1.0:
-        _usage(f"--oracle-gamma {args.oracle_gamma:g} must be in [0, 1]")
+    _check_oracle_args(args)
     first = 0 if args.seed is None else args.seed
     seeds = list(range(first, first + args.seeds))
     paths = output_paths(args.out, seeds)

@@ -11,14 +11,17 @@
   ``TrainingEnv`` copies with one jitted ``lax.scan`` per chunk, acting deterministically (sigma = 0,
   ``act``) or with its own exploration (``explore``: SAC's sigma(s), DDPG's ``algo.explore_sigma``),
   and records the true flags and final observations. Each rollout seed gives one dataset.
-- *Oracle continuation returns* (section 5.3.3, ``oracle_horizon``, execution batches only): the envs
+- *Oracle continuation returns* (section 5.3.3, ``oracle_horizon``), execution batches: the envs
   run with the time limit raised to ``oracle_horizon`` (thesis: 2000); each episode's first T steps
   (T = the run's time limit) are the data, ending ``truncated`` at T as without the oracle, and the
   steps after the cut, taken by the same policy from the true state at the cut, give that episode's
   discounted continuation return (``Dataset.continuation``; see ``dataset_from_oracle_rollout``).
-  Training batches are refused: their policy changes at every update and the online trainer keeps
-  neither the learner nor the physics state at each cut, so a cut episode cannot be continued with
-  the policy that generated it without forking the env inside the training loop.
+  Training batches: the trainer's envs keep the physics state of every time-limit cut
+  (``CapturingEnv``); between two chunks, ``TrainingOracle`` continues that chunk's cuts on the
+  device, batched, with the learner of the chunk boundary nearest to each cut (a lag of at most half
+  a chunk, ``train.log_interval / 2`` env steps, recorded per episode) and the run's own action rule
+  (warm-up, then ``algo.explore``); the stream's last, partial episode is continued from the final
+  state with the final learner (``training_continuations`` assigns them to the episodes).
 
 Every dataset comes with a JSON-safe metadata dict (``env``, ``env_config``, ``generator``,
 ``policy_returns``, ``versions``, ...; docs/datasets.md lists the keys). Actions are stored normalised
@@ -33,7 +36,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +44,9 @@ import numpy as np
 
 from .. import algos, train
 from ..config import Config, ConfigError, resolve, to_dict, to_json
+from ..distributed import to_host
 from ..envs import TrainingEnv
+from ..envs.wrappers import INFO_KEYS
 from ..types import Transition
 from .base import Dataset
 from .io import derive_timestep, episode_bounds
@@ -55,8 +60,9 @@ EXECUTION_CHUNK = 100_000
 #: Oracle continuation returns: the thesis' horizon (section 5.3.3) and default discount (Table 5.3).
 ORACLE_HORIZON = 2000
 ORACLE_GAMMA = 0.99
-#: XLA options of the execution-batch programs (None: XLA's defaults; the tests use a faster-compiling
-#: ``{"xla_backend_optimization_level": 0}`` on CPU).
+#: XLA options of the execution-batch programs and of the training-batch oracle's continuations (None:
+#: XLA's defaults; the tests use a faster-compiling ``{"xla_backend_optimization_level": 0}`` on CPU).
+#: The training run itself always compiles as ``mjxrl train`` does.
 COMPILER_OPTIONS: dict[str, Any] | None = None
 
 
@@ -257,9 +263,13 @@ def replay_of_seed(state: Any, seed_index: int) -> Transition:
 
 
 def training_datasets(
-    state: Any, cfg: Config, evals: Sequence[dict[str, Any]] = ()
+    state: Any, cfg: Config, evals: Sequence[dict[str, Any]] = (), oracle: TrainingOracle | None = None
 ) -> list[tuple[Dataset, dict[str, Any]]]:
-    """(Dataset, meta) of every seed of a finished training-batch run's final ``state``."""
+    """(Dataset, meta) of every seed of a finished training-batch run's final ``state``.
+
+    ``oracle``: the ``TrainingOracle`` that ran with it (after its ``finish(state)``); adds each seed's
+    continuation returns (``training_continuations``) and ``meta["oracle"]``.
+    """
     c = train.build(cfg)
     data = jax.device_get(state.buffer)
     state = state._replace(buffer=data)
@@ -276,6 +286,13 @@ def training_datasets(
             )
         ds = dataset_from_replay(replay, num_envs, c.train_env.episode_length)
         ds = ds._replace(action=normalize_actions(ds.action, c.space.low, c.space.high))
+        oracle_meta = None
+        if oracle is not None:
+            continuation, stats = training_continuations(
+                ds, num_envs, c.train_env.episode_length, oracle.tails[s], oracle.finals[s]
+            )
+            ds = ds._replace(continuation=continuation)
+            oracle_meta = {**oracle.meta(), **stats, "env_steps": rows + stats["continuation_steps"]}
         meta = {
             "format": META_FORMAT,
             "kind": "training",
@@ -297,6 +314,7 @@ def training_datasets(
                 "config": to_dict(cfg),
             },
             **_returns_meta(episode_returns(ds, c.train_env.episode_length)),
+            **({"oracle": oracle_meta} if oracle_meta is not None else {}),
             "versions": versions(),
         }
         out.append((ds, meta))
@@ -304,12 +322,18 @@ def training_datasets(
 
 
 def generate_training(
-    cfg: Config, on_chunk: Callable[[int, float], None] | None = None
+    cfg: Config,
+    on_chunk: Callable[[int, float], None] | None = None,
+    oracle_horizon: int | None = None,
+    oracle_gamma: float = ORACLE_GAMMA,
 ) -> list[tuple[Dataset, dict[str, Any]]]:
     """Train ``cfg`` with the online trainer and return one (Dataset, meta) per seed.
 
     ``cfg`` should come from ``training_config`` (buffer holds every step). ``on_chunk(env_steps,
-    steps_per_second)`` reports progress after each chunk.
+    steps_per_second)`` reports progress after each chunk. ``oracle_horizon`` (None = off; thesis:
+    2000) adds oracle continuation returns discounted with ``oracle_gamma`` (``TrainingOracle``):
+    every episode cut by the time limit, and each env's last partial episode, is continued to that
+    many steps per episode by the learner of the nearest chunk boundary.
     """
     if cfg.buffer.capacity < cfg.train.num_env_steps:
         raise GenerationError(
@@ -317,8 +341,384 @@ def generate_training(
             "the ring would overwrite the start of the stream"
         )
     report = (lambda steps, row, sps: on_chunk(steps, sps)) if on_chunk else None
-    state, evals = train.run(cfg, on_chunk=report)
-    return training_datasets(state, cfg, evals)
+    if oracle_horizon is None:
+        state, evals = train.run(cfg, on_chunk=report)
+        return training_datasets(state, cfg, evals)
+    oracle = TrainingOracle(cfg, oracle_horizon, oracle_gamma)
+    state, evals = train.run(cfg, on_chunk=report, program=oracle.program)
+    oracle.finish(state)
+    return training_datasets(state, cfg, evals, oracle)
+
+
+# ------------------------------------------------------- oracle continuations of training batches
+
+#: ``State.info`` key of the time-limit cuts a ``CapturingEnv`` keeps per env.
+CUTS = "oracle_cuts"
+
+
+class _Tap:
+    """A raw task that remembers the state its latest ``step`` returned (read back in the same trace)."""
+
+    def __init__(self, env: Any):
+        self.env, self.last = env, None
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("env", "last"):  # not yet set (copy, pickle): no recursion
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    def step(self, state: Any, action: jax.Array) -> Any:
+        self.last = self.env.step(state, action)
+        return self.last
+
+
+def _raw_info(info: dict[str, Any]) -> dict[str, Any]:
+    """The raw task's own ``State.info`` entries (the training wrapper's and the oracle's removed)."""
+    return {k: v for k, v in info.items() if k not in INFO_KEYS and k != CUTS}
+
+
+def _snapshot(state: Any) -> tuple[Any, jax.Array, dict[str, Any]]:
+    """What continues an episode from ``state``: physics state, observation, the task's own info."""
+    return state.pipeline_state, state.obs, _raw_info(state.info)
+
+
+class CapturingEnv(TrainingEnv):
+    """A ``TrainingEnv`` that also keeps, per env, the states at which its time limit cut an episode.
+
+    ``info[CUTS]`` holds ``tick`` (steps taken since the first reset), ``count`` (cuts so far) and a
+    ring of ``slots`` cuts: ``when`` (the tick of each cut's step) and ``state`` (``_snapshot`` of the
+    raw task's state right after the cutting step, before the auto-reset: the full physics state,
+    observation and task info). Stepping, resets, flags and the NaN guard are ``TrainingEnv``'s own
+    (the wrapper's ``step`` runs unchanged; the pre-reset state is read off the raw task's ``step``
+    through ``_Tap``). A reader that takes the ring at least every ``slots * episode_length`` steps
+    sees every cut.
+    """
+
+    def __init__(self, env: Any, episode_length: int, slots: int):
+        super().__init__(_Tap(env), episode_length)
+        self.slots = int(slots)
+
+    def reset(self, key: jax.Array) -> Any:
+        state = super().reset(key)
+        ring = jax.tree.map(lambda x: jnp.zeros((self.slots, *x.shape), x.dtype), _snapshot(state))
+        zero = jnp.zeros((), jnp.int32)
+        cuts = {"tick": zero, "count": zero, "when": jnp.zeros(self.slots, jnp.int32), "state": ring}
+        return state.replace(info={**state.info, CUTS: cuts})
+
+    def step(self, state: Any, action: jax.Array) -> Any:
+        cuts = state.info[CUTS]
+        out = super().step(state.replace(info={k: v for k, v in state.info.items() if k != CUTS}), action)
+        raw, self.env.last = self.env.last, None
+        cut = out.info["truncated"] > 0
+        slot = cuts["count"] % self.slots
+        tick = cuts["tick"] + 1
+
+        def keep(ring: jax.Array, x: jax.Array) -> jax.Array:
+            return ring.at[slot].set(jnp.where(cut, x, ring[slot]))
+
+        cuts = {
+            "tick": tick,
+            "count": cuts["count"] + cut.astype(jnp.int32),
+            "when": keep(cuts["when"], tick),
+            "state": jax.tree.map(keep, cuts["state"], _snapshot(raw)),
+        }
+        return out.replace(info={**out.info, CUTS: cuts})
+
+
+def make_continuation(
+    c: train.Components, horizon: int, gamma: float, compiler_options: dict | None = None
+) -> Callable:
+    """Jitted, seed-vmapped continuation of cut episodes to ``horizon`` steps each.
+
+    ``(learner_a, learner_b, states, episode_steps, ticks, use_a, active, keys) -> (returns,
+    nonfinite, lengths)``: leaves [S, ...] (seeds); per seed, ``states`` (``_snapshot`` leaves [E, K,
+    ...]) are the episodes' states and ``episode_steps`` [E, K] their steps so far; each active one is
+    stepped on (``TrainingEnv`` at the time limit ``horizon``: NaN guard included) until it terminates,
+    reaches ``horizon`` or turns non-finite. The action rule is the training run's: uniform at run
+    steps ``(ticks + k) * num_envs < algo.warmup_steps`` (``ticks`` [E, K]: the cut's step count, so
+    step k of the continuation stands where the run's step ``ticks + k`` would be), otherwise
+    ``algo.explore`` of ``learner_a`` where ``use_a`` else of ``learner_b``. Returns per episode (each
+    [S, E, K]): the discounted return ``sum_k gamma^k r_k`` (float32), whether a non-finite step ended
+    it, and its steps. One ``lax.while_loop`` that stops when every episode has ended.
+    """
+    env = TrainingEnv(c.env, horizon)
+    num_envs, warmup = c.cfg.env.num_envs, c.cfg.algo.warmup_steps
+
+    def one_seed(learner_a, learner_b, states, episode_steps, ticks, use_a, active, key):
+        shape = active.shape
+        n = int(np.prod(shape))
+        flat = lambda x: x.reshape(n, *x.shape[len(shape) :])  # (leaves may have 0-sized axes)
+        states, episode_steps, ticks, use_a, active = jax.tree.map(
+            flat, (states, episode_steps, ticks, use_a, active)
+        )
+        key_reset, key_run = jax.random.split(key)
+        template = jax.vmap(env.reset)(jax.random.split(key_reset, n))
+        pipeline, obs, info = states
+        start = template.replace(
+            pipeline_state=pipeline, obs=obs, info={**template.info, **info, "steps": episode_steps}
+        )
+
+        def body(carry):
+            k, state, alive, total, scale, blown, length = carry
+            key_noise, key_warm = jax.random.split(jax.random.fold_in(key_run, k))
+            action_a, _ = c.algo.explore(learner_a, state.obs, key_noise)
+            action_b, _ = c.algo.explore(learner_b, state.obs, key_noise)
+            action = jnp.where(use_a[:, None], action_a, action_b)
+            warm = (ticks + k) * num_envs < warmup
+            action = jnp.where(warm[:, None], c.space.uniform(key_warm, (n,)), action)
+            nxt = jax.vmap(env.step)(state, action)
+            total = total + jnp.where(alive, scale * nxt.reward, 0.0)
+            blown = blown | (alive & (nxt.info["nonfinite"] > 0))
+            length = length + alive.astype(jnp.int32)
+            alive = alive & (nxt.done == 0)
+            return k + 1, nxt, alive, total, scale * gamma, blown, length
+
+        init = (
+            jnp.zeros((), jnp.int32),
+            start,
+            active,
+            jnp.zeros(n, jnp.float32),
+            jnp.ones((), jnp.float32),
+            jnp.zeros(n, bool),
+            jnp.zeros(n, jnp.int32),
+        )
+        out = jax.lax.while_loop(lambda carry: (carry[0] < horizon) & jnp.any(carry[2]), body, init)
+        return tuple(x.reshape(shape) for x in (out[3], out[5], out[6]))
+
+    return jax.jit(jax.vmap(one_seed), compiler_options=compiler_options)
+
+
+class Tail(NamedTuple):
+    """One oracle continuation of a training batch (host values)."""
+
+    value: float  # discounted return of the continuation
+    nonfinite: bool  # a non-finite physics step ended it
+    steps: int  # env steps it took
+    obs: np.ndarray  # observation it started from: the cut episode's true final observation
+    episode_step: int  # the cut episode's steps at the cut (the time limit, or fewer at the stream's end)
+    policy_tick: int  # steps per env of the run when the acting learner was taken (a chunk boundary)
+    cut_tick: int  # steps per env of the run at the cut
+
+
+class TrainingOracle:
+    """Oracle continuation returns of a training batch, rolled out between the trainer's chunks.
+
+    ``program`` is the run's ``train.Program`` with a ``CapturingEnv`` (``slots`` = the most cuts
+    one env can see in a chunk of ``L = train.log_interval / env.num_envs`` steps: ``ceil(L / T)``) and
+    a chunk that, after the trainer's own, reads the chunk's new cuts off the env state and continues
+    them on the device (``make_continuation``), all seeds and envs batched in one call. The policy of a
+    cut at step ``tau`` of chunk ``[iL, (i+1)L]`` is the learner at the nearer boundary (ties: the
+    earlier one): the chunk's input learner (one copy kept per chunk) or its output. The learner that
+    would have acted after the cut is the one at ``tau``, so the policy used lags or leads it by at
+    most ``floor(L / 2)`` steps per env (``floor(L / 2) * num_envs`` env steps, times
+    ``algo.utd_ratio`` updates once updates run), recorded per episode. ``finish(state)`` continues
+    each env's last, partial episode from the final state with the final learner (no lag).
+    ``tails[s][e]``: seed ``s``, env ``e``'s time-limit continuations in stream order; ``finals[s][e]``
+    its last episode's (None where the final step ended an episode).
+    """
+
+    def __init__(self, cfg: Config, horizon: int, gamma: float = ORACLE_GAMMA):
+        check_training_oracle(cfg, horizon, gamma)
+        c = train.build(cfg)
+        self.cfg, self.horizon, self.gamma = cfg, int(horizon), float(gamma)
+        self.time_limit = c.train_env.episode_length
+        self.chunk_steps = train.steps_per_chunk(cfg)
+        self.slots = -(-self.chunk_steps // self.time_limit)
+        c = c._replace(train_env=CapturingEnv(c.env, self.time_limit, self.slots))
+        self.program = train.compile_program(c.cfg, components=c)
+        self._chunk, self.program.chunk = self.program.chunk, self.chunk
+        self._continue = make_continuation(c, self.horizon, self.gamma, COMPILER_OPTIONS)
+        seeds, envs = cfg.train.num_seeds, cfg.env.num_envs
+        self.taken = np.zeros((seeds, envs), np.int64)  # cuts read so far per seed and env
+        self.tails: list[list[list[Tail]]] = [[[] for _ in range(envs)] for _ in range(seeds)]
+        self.finals: list[list[Tail | None]] = [[None] * envs for _ in range(seeds)]
+        self.key = jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 0x0AC1E)
+
+    def meta(self) -> dict[str, Any]:
+        """The run-level part of ``meta["oracle"]``."""
+        num_envs = self.cfg.env.num_envs
+        lag = self.chunk_steps // 2 * num_envs
+        return {
+            "horizon": self.horizon,
+            "gamma": self.gamma,
+            "time_limit": self.time_limit,
+            "policy": "the learner at the chunk boundary nearest to the cut (training batch), with the "
+            "run's action rule (uniform during warm-up, then algo.explore)",
+            "chunk_env_steps": self.cfg.train.log_interval,
+            "policy_lag_bound_env_steps": lag,
+            "policy_lag_bound_updates": lag * self.cfg.algo.utd_ratio,
+        }
+
+    def chunk(self, state: Any, chunk_index: Any) -> tuple[Any, dict]:
+        start = jax.tree.map(jnp.copy, state.learner)  # the trainer's chunk donates its input
+        state, row = self._chunk(state, chunk_index)
+        self._take(state, start, int(chunk_index))
+        return state, row
+
+    def _run(self, learner_a, learner_b, states, steps, ticks, use_a, active, index: int):
+        keys = jax.random.split(jax.random.fold_in(self.key, index), self.cfg.train.num_seeds)
+        return to_host(self._continue(learner_a, learner_b, states, steps, ticks, use_a, active, keys))
+
+    def _take(self, state: Any, start: Any, index: int) -> None:
+        """Continue the cuts chunk ``index`` made (its ring entries not read before)."""
+        cuts = state.env_state.info[CUTS]
+        count = np.asarray(to_host(cuts["count"]), np.int64)
+        new = count - self.taken
+        if (new > self.slots).any():
+            raise GenerationError(f"internal: more than {self.slots} time-limit cuts per env in one chunk")
+        if not new.any():
+            return
+        when = np.asarray(to_host(cuts["when"]))  # [S, E, K]
+        lo, hi = index * self.chunk_steps, (index + 1) * self.chunk_steps
+        use_start = (when - lo) <= (hi - when)
+        order = (np.arange(self.slots) - self.taken[..., None]) % self.slots  # slot k holds cut taken + order
+        active = order < new[..., None]
+        steps = np.full(active.shape, self.time_limit, np.int32)
+        value, blown, length = self._run(
+            start, state.learner, cuts["state"], steps, cuts["when"], use_start, active, index
+        )
+        obs = np.asarray(to_host(cuts["state"][1]))
+        for s, e in zip(*np.nonzero(new)):
+            for j in range(self.taken[s, e], count[s, e]):
+                k = j % self.slots
+                policy = lo if use_start[s, e, k] else hi
+                self.tails[s][e].append(
+                    Tail(
+                        float(value[s, e, k]),
+                        bool(blown[s, e, k]),
+                        int(length[s, e, k]),
+                        obs[s, e, k],
+                        self.time_limit,
+                        policy,
+                        int(when[s, e, k]),
+                    )
+                )
+        self.taken = count
+
+    def finish(self, state: Any) -> None:
+        """Continue each env's last, partial episode from the final state, with the final learner."""
+        env_state = state.env_state
+        steps = env_state.info["steps"]  # [S, E]
+        ticks = env_state.info[CUTS]["tick"]
+        k = self.slots
+        expand = lambda x: jnp.broadcast_to(x[:, :, None], (*x.shape[:2], k, *x.shape[2:]))
+        active = (jnp.arange(k) == 0) & (steps[..., None] > 0)
+        value, blown, length = self._run(
+            state.learner,
+            state.learner,
+            jax.tree.map(expand, _snapshot(env_state)),
+            expand(steps),
+            expand(ticks),
+            jnp.zeros(active.shape, bool),
+            active,
+            2**32 - 1,  # a key no chunk uses
+        )
+        steps, ticks = np.asarray(to_host(steps)), np.asarray(to_host(ticks))
+        obs = np.asarray(to_host(env_state.obs))
+        for s, e in zip(*np.nonzero(steps > 0)):
+            tick = int(ticks[s, e])
+            self.finals[s][e] = Tail(
+                float(value[s, e, 0]),
+                bool(blown[s, e, 0]),
+                int(length[s, e, 0]),
+                obs[s, e],
+                int(steps[s, e]),
+                tick,
+                tick,
+            )
+
+
+def check_training_oracle(cfg: Config, horizon: int, gamma: float) -> None:
+    """GenerationError unless ``horizon`` exceeds the run's time limit and ``gamma`` is in [0, 1]."""
+    if not 0.0 <= gamma <= 1.0:
+        raise GenerationError(f"--oracle-gamma {gamma:g} must be in [0, 1]")
+    time_limit = cfg.env.episode_length or train.build(cfg).train_env.episode_length
+    if horizon <= time_limit:
+        raise GenerationError(
+            f"--oracle-horizon {horizon} must exceed the run's time limit of {time_limit} steps "
+            f"(the episodes are continued past it; thesis: {ORACLE_HORIZON} for a limit of 1000)"
+        )
+
+
+def training_continuations(
+    ds: Dataset,
+    num_envs: int,
+    time_limit: int,
+    tails: Sequence[Sequence[Tail]],
+    finals: Sequence[Tail | None],
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Per-row continuation returns [D] of a training batch's env-major ``ds`` and their statistics.
+
+    Per env ``e`` (rows ``e * D / E`` on), in stream order, each truncated episode gets: if it ended at
+    the time limit (``timestep == T - 1``), the next of ``tails[e]`` (checked: its start observation
+    is the episode's last ``next_obs``, bit for bit); if it is the env's last, partial episode,
+    ``finals[e]``; otherwise (a cut before a step the NaN guard dropped, or a last episode whose final
+    step was dropped) 0, counted as non-finite, as in execution batches. Terminated episodes get 0.
+    Every tail must be used. Statistics: ``truncated_episodes``, ``continuation_mean``,
+    ``continuation_steps``, ``nonfinite_continuations``, ``time_limit_cuts``, ``collection_cuts``
+    (continued last episodes) and, per truncated episode in stream order, ``cut_env_steps`` and
+    ``policy_env_steps`` (the seed's env steps at the cut and at the acting learner; None where not
+    continued), with ``policy_lag_max_env_steps`` / ``policy_lag_mean_env_steps``.
+    """
+    rows = ds.size // num_envs
+    terminated, truncated = np.asarray(ds.terminated), np.asarray(ds.truncated)
+    timestep, next_obs = np.asarray(ds.timestep), np.asarray(ds.next_obs)
+    continuation = np.zeros(ds.size, np.float32)
+    values: list[float] = []
+    cut_steps: list[int | None] = []
+    policy_steps: list[int | None] = []
+    nonfinite = steps = limit_cuts = final_cuts = 0
+    for e in range(num_envs):
+        lo = e * rows
+        ends = np.flatnonzero(terminated[lo : lo + rows] | truncated[lo : lo + rows]) + lo
+        used = 0
+        first = lo
+        for r in ends:
+            value = 0.0
+            if truncated[r]:
+                tail = None
+                if timestep[r] == time_limit - 1:
+                    if used == len(tails[e]):
+                        raise GenerationError(f"env {e}: a time-limit cut at row {r} has no continuation")
+                    tail, used, limit_cuts = tails[e][used], used + 1, limit_cuts + 1
+                elif r == lo + rows - 1 and finals[e] is not None:
+                    tail, final_cuts = finals[e], final_cuts + 1
+                    if tail.episode_step != timestep[r] + 1:
+                        raise GenerationError(
+                            f"env {e}: the final state is {tail.episode_step} steps into its episode, the "
+                            f"data's last episode {timestep[r] + 1}"
+                        )
+                if tail is not None and not np.array_equal(np.asarray(tail.obs, np.float32), next_obs[r]):
+                    raise GenerationError(f"env {e}: the continuation of row {r} starts from another state")
+                if tail is None:
+                    nonfinite += 1
+                    cut_steps.append(None)
+                    policy_steps.append(None)
+                else:
+                    value = tail.value
+                    nonfinite += int(tail.nonfinite)
+                    steps += tail.steps
+                    cut_steps.append(tail.cut_tick * num_envs)
+                    policy_steps.append(tail.policy_tick * num_envs)
+                values.append(value)
+            continuation[first : r + 1] = value
+            first = r + 1
+        if used != len(tails[e]):
+            raise GenerationError(f"env {e}: {len(tails[e]) - used} continuation(s) have no time-limit cut")
+    lags = [abs(p - c) for p, c in zip(policy_steps, cut_steps) if p is not None]
+    stats = {
+        "truncated_episodes": len(values),
+        "continuation_mean": float(np.mean(values)) if values else None,
+        "continuation_steps": int(steps),
+        "nonfinite_continuations": int(nonfinite),
+        "time_limit_cuts": limit_cuts,
+        "collection_cuts": final_cuts,
+        "policy_lag_max_env_steps": max(lags) if lags else None,
+        "policy_lag_mean_env_steps": float(np.mean(lags)) if lags else None,
+        "cut_env_steps": cut_steps,
+        "policy_env_steps": policy_steps,
+    }
+    return continuation, stats
 
 
 # -------------------------------------------------------------------------- execution batches
@@ -713,8 +1113,12 @@ def generate_execution(*args: Any, **kwargs: Any) -> list[tuple[Dataset, dict[st
 
 
 __all__ = [
+    "CapturingEnv",
     "GenerationError",
     "OracleStatus",
+    "Tail",
+    "TrainingOracle",
+    "check_training_oracle",
     "dataset_from_oracle_rollout",
     "dataset_from_replay",
     "dataset_from_rollout",
@@ -723,9 +1127,11 @@ __all__ = [
     "generate_training",
     "iter_execution",
     "load_policy",
+    "make_continuation",
     "make_rollout",
     "normalize_actions",
     "training_config",
+    "training_continuations",
     "training_datasets",
     "versions",
 ]

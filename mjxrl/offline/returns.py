@@ -19,7 +19,7 @@ i.e. the episode is continued from s' as if it were at s_j. Every step of a cut 
 Oracle returns (section 5.3.3): instead of the heuristic, the data-generation code continues each cut
 episode in the env (to 2000 steps in the thesis) and supplies the discounted return of that
 continuation; ``oracle_returns`` adds it in place of the second sum of eq. 5.17. Datasets made with
-``mjxrl dataset generate --kind execution --oracle-horizon H`` carry it per row
+``mjxrl dataset generate --kind execution|training --oracle-horizon H`` carry it per row
 (``Dataset.continuation``) with its discount in ``meta["oracle"]["gamma"]``; ``returns = "oracle"``
 uses it (``check_returns`` refuses, naming the dataset, when it is missing or was discounted with
 another gamma).
@@ -190,7 +190,7 @@ def dataset_oracle_returns(dataset: Dataset, gamma: float) -> jax.Array:
     if dataset.continuation is None:
         raise ConfigError(
             "algo.returns=oracle needs a dataset with continuation returns (Dataset.continuation); "
-            "generate one with `mjxrl dataset generate --kind execution ... --oracle-horizon 2000`"
+            "generate one with `mjxrl dataset generate --kind execution|training ... --oracle-horizon 2000`"
         )
     ep = episodes(dataset)
     return _with_tail(dataset, ep, jnp.asarray(dataset.continuation, jnp.float32)[ep.end], gamma)
@@ -211,9 +211,9 @@ def check_returns(cfg: Any, dataset: Dataset, meta: dict[str, Any], name: str) -
     if getattr(cfg, "returns", None) != "oracle":
         return
     make = (
-        "generate the dataset with `mjxrl dataset generate --kind execution --run RUN --sigma 0|own "
-        f"--oracle-horizon 2000 --oracle-gamma {cfg.gamma:g} ...` (execution batches only; see "
-        "docs/datasets.md), or use algo.returns=augmented (eq. 5.17)"
+        "generate the dataset with `mjxrl dataset generate --kind execution|training ... "
+        f"--oracle-horizon 2000 --oracle-gamma {cfg.gamma:g}` (see docs/datasets.md), or use "
+        "algo.returns=augmented (eq. 5.17)"
     )
     if dataset.continuation is None:
         raise ConfigError(
