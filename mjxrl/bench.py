@@ -76,11 +76,11 @@ def train_rate(cfg: Config, num_chunks: int) -> dict[str, float]:
     }
 
 
-def sampler_rates(cfg: Config, iters: int = 200) -> dict[str, float]:
+def sampler_rates(cfg: Config, iters: int = 200, only: str | None = None) -> dict[str, float]:
     """Microseconds per mini-batch (sample + priority update) of each sampler on a FULL buffer.
 
     Capacity and batch size from ``cfg.buffer``; transitions shaped like ``cfg.env``'s; one buffer
-    per seed, vmapped over ``train.num_seeds``.
+    per seed, vmapped over ``train.num_seeds``. ``only``: time just that sampler.
     """
     c = build(cfg)
     obs = jnp.zeros((c.env.observation_size,), jnp.float32)
@@ -88,6 +88,8 @@ def sampler_rates(cfg: Config, iters: int = 200) -> dict[str, float]:
     capacity, seeds = cfg.buffer.capacity, cfg.train.num_seeds
     out: dict[str, float] = {"sampler_capacity": capacity, "sampler_batch": cfg.buffer.batch_size}
     variants = [(n, n, {}) for n in buffer.SAMPLERS] + [("per-flat", "per", {"per_structure": "flat"})]
+    if only is not None:
+        variants = [v for v in variants if v[0] == only]
     for label, name, extra in variants:
         params = {**dataclasses.asdict(cfg.buffer), **extra}
         buf = buffer.make(capacity, name, cfg.buffer.batch_size, params)
@@ -167,6 +169,40 @@ def learner_rate(cfg: Config, iters: int = 50) -> dict[str, float]:
         "learner_iterations_per_s_per_seed": iters / elapsed,
         "learner_compile_s": compile_s,
     }
+
+
+def breakdown(cfg: Config, raw_steps: int, train_chunks: int) -> dict[str, Any]:
+    """Where one loop iteration's time goes, and what fraction of each ceiling the full loop reaches.
+
+    One iteration of the training chunk = one batched env step of all ``seeds x num_envs`` envs plus
+    ``utd_ratio x num_envs`` (sample + update) steps per seed, all seeds vmapped. Each part is timed
+    alone, in its own program, at the loop's shapes: the collection env (``raw_env_rate``), the
+    configured sampler on a full buffer (``sampler_rates``), the learner on synthetic batches
+    (``learner_rate``); then the loop itself (``train_rate``). ``other`` = loop - sum of parts: what
+    the loop adds (buffer writes, action selection, metrics, the host between chunks) less what XLA
+    overlaps or fuses across parts (it can be negative).
+    """
+    out = bench(cfg, raw_steps, train_chunks)
+    n = cfg.train.num_seeds * cfg.env.num_envs
+    per_iter = cfg.algo.utd_ratio * cfg.env.num_envs  # updates per seed per loop iteration
+    sampler = cfg.buffer.sampler
+    samp = sampler_rates(cfg, only=sampler)
+    learn = learner_rate(cfg)
+    ms = {
+        "physics_and_env": 1e3 * n / out["raw_env_steps_per_s"],
+        "sampling": 1e-3 * samp[f"sampler_{sampler}_us"] * per_iter,
+        "updates": 1e3 * cfg.env.num_envs / learn["learner_iterations_per_s_per_seed"],
+    }
+    loop_ms = 1e3 * n / out["train_env_steps_per_s"]
+    ms["other"] = loop_ms - sum(ms.values())
+    out.update(learn)
+    out.update(samp)
+    out["loop_ms_per_iteration"] = loop_ms
+    out["ms_per_iteration"] = ms
+    out["fraction_of_loop"] = {k: v / loop_ms for k, v in ms.items()}
+    out["fraction_of_env_ceiling"] = out["train_env_steps_per_s"] / out["raw_env_steps_per_s"]
+    out["fraction_of_learner_ceiling"] = out["train_updates_per_s"] / learn["learner_updates_per_s"]
+    return out
 
 
 def bench(cfg: Config, raw_steps: int, train_chunks: int, skip_train: bool = False) -> dict[str, Any]:

@@ -160,6 +160,13 @@ def build_parser() -> argparse.ArgumentParser:
         "utd, batch, replay, lr, gamma, tau, widths, steps), env-steps/s and eval returns of both",
     )
     bench.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="also: time the env, the configured sampler and the learner alone at the loop's shapes, "
+        "and report each one's ms per loop iteration, its fraction of the loop, and the loop's "
+        "fraction of the env and learner ceilings",
+    )
+    bench.add_argument(
         "--samplers",
         action="store_true",
         help="instead: microseconds per mini-batch of each replay sampler on a full buffer (buffer.capacity)",
@@ -633,6 +640,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
         rec.update(utd_ratio=cfg.algo.utd_ratio, device=getattr(dev, "device_kind", str(dev)))
         rec.update(sampler_rates(cfg) if args.samplers else learner_rate(cfg))
         print(json.dumps(rec))
+        return 0
+    if args.breakdown:
+        if args.no_train:
+            from .config import ConfigError
+
+            raise ConfigError("--breakdown times the training loop: drop --no-train")
+        from .bench import breakdown
+
+        print(json.dumps(breakdown(cfg, args.raw_steps, args.chunks)))
         return 0
     print(json.dumps(bench(cfg, args.raw_steps, args.chunks, skip_train=args.no_train)))
     return 0

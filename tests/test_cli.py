@@ -110,8 +110,9 @@ def test_dry_run_prints_resolved_config(capsys):
 
 
 def test_bench_prints_one_json_line(capsys):
+    """``--breakdown`` adds the parts' times to bench's record (one JSON line either way)."""
     argv = ["bench", "--env", "point", "--algo", "sop", "--raw-steps", "20", "--chunks", "1", *TINY]
-    argv += ["--set", "train.log_interval=100"]
+    argv += ["--set", "train.log_interval=100", "--breakdown"]
     assert main(argv) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.strip()]
     assert len(lines) == 1
@@ -125,3 +126,9 @@ def test_bench_prints_one_json_line(capsys):
     ):
         assert key in rec
     assert rec["train_env_steps_per_s"] > 0 and rec["raw_env_steps_per_s"] > 0
+    parts = rec["ms_per_iteration"]
+    assert set(parts) == {"physics_and_env", "sampling", "updates", "other"}
+    assert min(parts["physics_and_env"], parts["sampling"], parts["updates"]) > 0
+    assert sum(parts.values()) == pytest.approx(rec["loop_ms_per_iteration"])
+    assert rec["fraction_of_env_ceiling"] > 0 and rec["fraction_of_learner_ceiling"] > 0
+    assert "sampler_uniform_us" in rec and "sampler_per_us" not in rec  # only the run's sampler
