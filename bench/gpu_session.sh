@@ -3,7 +3,7 @@
 # Usage on the device machine, after `source .whl/install.sh`:
 #   bash bench/gpu_session.sh learner_brax $OUT   # issue 4 learner rates, issue 5 Brax side by side
 #   bash bench/gpu_session.sh sweep_dmc $OUT      # issue 8 sweep vs single runs, issue 7 DMC raw rates
-part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis}
+part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown}
 out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
@@ -11,7 +11,7 @@ stamp() { echo "$1 rc=$2 wall_ms=$(( ($(date +%s%N) - $3) / 1000000 ))" >> "$out
 if [ "$part" = learner_brax ] || [ "$part" = learner ]; then
   for s in 1 16; do for a in sac aqe redq tqc; do
     t0=$(date +%s%N)
-    timeout 40 python3 -m mjxrl bench --env hopper --algo "$a" --learner --seeds "$s" >> "$out/learner.jsonl" 2>> "$out/learner_err.txt"
+    timeout 30 python3 -m mjxrl bench --env hopper --algo "$a" --learner --seeds "$s" >> "$out/learner.jsonl" 2>> "$out/learner_err.txt"
     stamp "learner $a $s" $? "$t0"
   done; done
 fi
@@ -44,6 +44,14 @@ if [ "$part" = sweep_dmc ] || [ "$part" = dmc ]; then
       >> "$out/dmc.jsonl" 2>> "$out/dmc_err.txt"
     stamp "dmc $e 256" $? "$t0"
   done
+fi
+if [ "$part" = learner ] || [ "$part" = breakdown ]; then
+  # Issue 5 item 3: where a loop iteration's time goes (hopper, SAC, 16 seeds, fast physics).
+  t0=$(date +%s%N)
+  timeout 120 python3 -m mjxrl bench --env hopper --algo sac --seeds 16 --breakdown --raw-steps 50 --chunks 2 \
+    --set env.physics_preset=fast --set buffer.capacity=100000 --set train.log_interval=200 \
+    >> "$out/breakdown.jsonl" 2>> "$out/breakdown_err.txt"
+  stamp "breakdown sac 16" $? "$t0"
 fi
 if [ "$part" = thesis ]; then
   # Issue 5 item 2: thesis mode (1 env per seed, seeds vmapped), hopper, fast physics, train chunks timed.
