@@ -11,7 +11,7 @@ stamp() { echo "$1 rc=$2 wall_ms=$(( ($(date +%s%N) - $3) / 1000000 ))" >> "$out
 if [ "$part" = learner_brax ] || [ "$part" = learner ]; then
   for s in 1 16; do for a in sac aqe redq tqc; do
     t0=$(date +%s%N)
-    timeout 30 python3 -m mjxrl bench --env hopper --algo "$a" --learner --seeds "$s" >> "$out/learner.jsonl" 2>> "$out/learner_err.txt"
+    timeout 25 python3 -m mjxrl bench --env hopper --algo "$a" --learner --seeds "$s" >> "$out/learner.jsonl" 2>> "$out/learner_err.txt"
     stamp "learner $a $s" $? "$t0"
   done; done
 fi
@@ -45,7 +45,7 @@ if [ "$part" = sweep_dmc ] || [ "$part" = dmc ]; then
     stamp "dmc $e 256" $? "$t0"
   done
 fi
-if [ "$part" = learner ] || [ "$part" = breakdown ]; then
+if [ "$part" = breakdown ]; then
   # Issue 5 item 3: where a loop iteration's time goes (hopper, SAC, 16 seeds, fast physics).
   t0=$(date +%s%N)
   timeout 120 python3 -m mjxrl bench --env hopper --algo sac --seeds 16 --breakdown --raw-steps 50 --chunks 2 \
