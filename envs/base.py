@@ -60,11 +60,15 @@ class Physics:
                 raise ValueError(f"physics.{name}={getattr(self, name)} must be >= 0 (0 = model's own)")
 
 
-#: Named physics presets. "faithful" keeps the model; "fast" is brax's speed setting (1/4 of the
-#: model's iterations, as measured in shared/MEASURED.md: ~10x faster, can diverge -> NaN guard).
+#: Named physics presets. "faithful" keeps the model. "fast": a quarter of the gym models' solver
+#: iterations (100 -> 25, line search 50 -> 12) and no Euler damping. "brax": brax's own MJX speed
+#: setting for ant/humanoid (Newton, 1 iteration, 4 line-search iterations, no Euler damping), the
+#: "1/4" rows of shared/MEASURED.md (~10x faster than faithful on the GPU); it can diverge where the
+#: others do not (the NaN guard resets such envs). Fidelity and speed of each: docs/envs.md.
 PHYSICS_PRESETS: dict[str, dict[str, Any]] = {
     "faithful": {},
     "fast": {"iterations": 25, "ls_iterations": 12, "disable_eulerdamp": True},
+    "brax": {"iterations": 1, "ls_iterations": 4, "disable_eulerdamp": True},
 }
 
 

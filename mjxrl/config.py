@@ -39,7 +39,7 @@ class EnvConfig:
     )
     episode_length: int = _f(0, "time limit in env steps (0 = the task's own, 1000 for gym tasks)", minimum=0)
     physics_preset: str = _f(
-        "faithful", "named physics preset applied before env.physics.*", choices=("faithful", "fast")
+        "faithful", "named physics preset applied before env.physics.*", choices=tuple(PHYSICS_PRESETS)
     )
     physics: Physics = _f(
         Physics(), "physics knobs (solver, iterations, ls_iterations, cone, disable_eulerdamp)"

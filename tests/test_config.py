@@ -48,6 +48,10 @@ def test_physics_preset_then_fields():
     ).env.physics
     assert mixed.iterations == 4 and mixed.ls_iterations == 12
     assert config.resolve("hopper", "sac").env.physics.iterations == 0  # faithful: model's own
+    brax = config.resolve("hopper", "sac", sets=["env.physics_preset=brax"]).env.physics
+    assert (brax.iterations, brax.ls_iterations, brax.disable_eulerdamp) == (1, 4, True)
+    with pytest.raises(ConfigError, match="valid: faithful, fast, brax"):
+        config.resolve("hopper", "sac", sets=["env.physics_preset=turbo"])
 
 
 def test_set_parses_types():
