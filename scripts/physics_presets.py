@@ -6,6 +6,8 @@ python scripts/physics_presets.py ENV [BATCH] [STEPS] -> one JSON line per prese
   BATCH envs), one env step under the preset against the faithful step with the same action:
   mean |qvel - qvel_faithful| / mean |qvel_faithful| (a local fidelity measure; trajectories of
   contact-rich tasks diverge chaotically, so their distance says little);
+- rollout_qpos_max_abs_diff: max |qpos - qpos_faithful| over the whole STEPS-step rollout (same
+  initial states and actions);
 - nonfinite_fraction: envs whose physics became NaN/Inf within STEPS steps of random actions.
 """
 
@@ -16,9 +18,9 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from mjxrl.envs import PHYSICS_PRESETS
 
 from mjxrl import envs
-from mjxrl.envs import PHYSICS_PRESETS
 
 name = sys.argv[1]
 batch = int(sys.argv[2]) if len(sys.argv) > 2 else 16
@@ -42,6 +44,7 @@ def rollout(env):
 
 keys = jax.random.split(jax.random.PRNGKey(1), batch)
 _, (states, _) = rollout(faithful)(keys)
+ref_traj = np.asarray(states.pipeline_state.qpos)
 n_picked = len(range(0, steps, 10)) * batch
 picked = jax.tree.map(lambda x: x[::10].reshape((n_picked, *x.shape[2:])), states)
 acts = actions[::10].reshape((-1, faithful.action_size))
@@ -53,7 +56,7 @@ for preset, physics in PHYSICS_PRESETS.items():
     jax.block_until_ready(run(keys))
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    _, (_, finite) = jax.block_until_ready(run(keys))
+    _, (traj, finite) = jax.block_until_ready(run(keys))
     dt = time.perf_counter() - t0
     # The same states under this preset's model: the pipeline state is model-independent data.
     qvel = jax.jit(jax.vmap(env.step))(picked, acts).pipeline_state.qvel
@@ -61,6 +64,8 @@ for preset, physics in PHYSICS_PRESETS.items():
     err = float(np.mean(np.abs(np.asarray(qvel - ref))[ok]) / np.mean(np.abs(np.asarray(ref))[ok]))
     rec = {"env": name, "preset": preset, "physics": physics, "batch": batch, "steps": steps}
     rec.update(ms_per_step=1e3 * dt / steps, compile_s=compile_s, one_step_qvel_rel_error=err)
+    # The whole random-action rollout (same keys and actions) against the faithful one.
+    rec["rollout_qpos_max_abs_diff"] = float(np.max(np.abs(np.asarray(traj.pipeline_state.qpos) - ref_traj)))
     rec["nonfinite_fraction"] = float(1.0 - np.mean(np.all(np.asarray(finite), axis=0)))
     rec["device"] = jax.devices()[0].device_kind
     print(json.dumps(rec), flush=True)
