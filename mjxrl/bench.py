@@ -12,6 +12,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import buffer
 from .config import Config
@@ -169,6 +170,76 @@ def learner_rate(cfg: Config, iters: int = 50) -> dict[str, float]:
         "learner_iterations_per_s_per_seed": iters / elapsed,
         "learner_compile_s": compile_s,
     }
+
+
+def _max_diff(a: Any, b: np.ndarray) -> float:
+    return float(np.max(np.abs(np.asarray(a) - b)))
+
+
+def physics_presets(cfg: Config, num_steps: int) -> list[dict[str, Any]]:
+    """Speed and fidelity of every physics preset (``envs.PHYSICS_PRESETS``) on ``cfg``'s task.
+
+    ``seeds x num_envs`` envs of the raw task, uniform random actions of the action space, the same
+    initial states and actions for every preset. Per preset: ``ms_per_step`` (``jit(scan(vmap(step)))``,
+    compile excluded); ``one_step_qvel_rel_error``: from the states of the faithful rollout (every 10th
+    step), one step under the preset against the faithful step with the same action, mean |qvel error|
+    / mean |qvel| (contact-rich trajectories diverge chaotically, so this local measure is the
+    meaningful one); ``rollout_qpos_max_abs_diff``: max |qpos - faithful qpos| over the whole rollout;
+    ``nonfinite_fraction``: envs whose physics went NaN/Inf.
+    """
+    from .envs import PHYSICS_PRESETS
+    from .envs import make as make_env
+
+    c = build(cfg)
+    n = cfg.train.num_seeds * cfg.env.num_envs
+    actions = c.space.uniform(jax.random.PRNGKey(0), (num_steps, n))
+    keys = jax.random.split(jax.random.PRNGKey(1), n)
+
+    def rollout(env):
+        def body(s, a):
+            s = jax.vmap(env.step)(s, a)
+            return s, (s, jnp.all(jnp.isfinite(s.pipeline_state.qvel), axis=-1))
+
+        return jax.jit(lambda k: jax.lax.scan(body, jax.vmap(env.reset)(k), actions)[1])
+
+    picks = len(range(0, num_steps, 10)) * n
+    ref_states = ref_qvel = ref_qpos = acts = None
+    out = []
+    for name, physics in PHYSICS_PRESETS.items():
+        env = make_env(cfg.env.name, physics=physics, **cfg.env.task)
+        run = rollout(env)
+        t0 = time.perf_counter()
+        _block(run(keys))
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        states, finite = _block(run(keys))
+        elapsed = time.perf_counter() - t0
+        if ref_states is None:  # the first preset is "faithful": the reference
+            ref_states = jax.tree.map(lambda x: x[::10].reshape((picks, *x.shape[2:])), states)
+            acts = actions[::10].reshape((picks, -1))
+            ref_qpos = np.asarray(states.pipeline_state.qpos)
+        # The faithful states stepped under this preset's model (the data does not depend on it).
+        qvel = np.asarray(jax.jit(jax.vmap(env.step))(ref_states, acts).pipeline_state.qvel)
+        if ref_qvel is None:
+            ref_qvel = qvel
+        ok = np.all(np.isfinite(qvel), axis=-1)
+        err = float(np.mean(np.abs(qvel - ref_qvel)[ok]) / np.mean(np.abs(ref_qvel)[ok]))
+        out.append(
+            {
+                "env": cfg.env.name,
+                "preset": name,
+                "physics": physics,
+                "batch": n,
+                "steps": num_steps,
+                "ms_per_step": 1e3 * elapsed / num_steps,
+                "compile_s": compile_s,
+                "one_step_qvel_rel_error": err,
+                "rollout_qpos_max_abs_diff": _max_diff(states.pipeline_state.qpos, ref_qpos),
+                "nonfinite_fraction": float(1.0 - np.mean(np.all(np.asarray(finite), axis=0))),
+                "device": getattr(jax.devices()[0], "device_kind", "?"),
+            }
+        )
+    return out
 
 
 def breakdown(cfg: Config, raw_steps: int, train_chunks: int) -> dict[str, Any]:

@@ -167,6 +167,12 @@ def build_parser() -> argparse.ArgumentParser:
         "fraction of the env and learner ceilings",
     )
     bench.add_argument(
+        "--presets",
+        action="store_true",
+        help="instead: speed and one-step fidelity of every physics preset on the raw task "
+        "(seeds x num_envs envs, --raw-steps steps; one JSON line per preset)",
+    )
+    bench.add_argument(
         "--samplers",
         action="store_true",
         help="instead: microseconds per mini-batch of each replay sampler on a full buffer (buffer.capacity)",
@@ -629,6 +635,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench import brax_side_by_side
 
         print(json.dumps({"env": cfg.env.name, "num_envs": cfg.env.num_envs, **brax_side_by_side(cfg)}))
+        return 0
+    if args.presets:
+        from .bench import physics_presets
+
+        for rec in physics_presets(cfg, args.raw_steps):
+            print(json.dumps(rec), flush=True)
         return 0
     if args.samplers or args.learner:
         import jax

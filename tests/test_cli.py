@@ -132,3 +132,15 @@ def test_bench_prints_one_json_line(capsys):
     assert sum(parts.values()) == pytest.approx(rec["loop_ms_per_iteration"])
     assert rec["fraction_of_env_ceiling"] > 0 and rec["fraction_of_learner_ceiling"] > 0
     assert "sampler_uniform_us" in rec and "sampler_per_us" not in rec  # only the run's sampler
+
+
+@pytest.mark.slow
+def test_bench_presets_measures_every_preset(capsys):
+    """``--presets``: one line per preset; faithful is its own reference, brax's 1 iteration differs."""
+    assert main(["bench", "--env", "hopper", "--presets", "--seeds", "2", "--raw-steps", "20"]) == 0
+    recs = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if ln.strip()]
+    assert [r["preset"] for r in recs] == ["faithful", "fast", "brax"]
+    faithful, _, brax = recs
+    assert faithful["one_step_qvel_rel_error"] == 0 and faithful["rollout_qpos_max_abs_diff"] == 0
+    assert brax["one_step_qvel_rel_error"] > 0 and brax["physics"]["iterations"] == 1
+    assert all(r["ms_per_step"] > 0 and r["nonfinite_fraction"] == 0 for r in recs)
