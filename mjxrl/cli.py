@@ -415,7 +415,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         warnings = record_session(out, resume_at or 0, extra)
     else:  # another host of a multi-host run: computes its entries, process 0 writes the files
         writer, warnings, args.quiet = _NullWriter(), [], True
-    progress = Progress(cfg.train.num_env_steps, cfg.train.num_seeds, quiet=args.quiet)
+    progress = Progress(
+        cfg.train.num_env_steps, cfg.train.num_seeds, quiet=args.quiet, start_env_steps=resume_at or 0
+    )
     for w in warnings:
         print(
             f"mjxrl: warning: since the last session of this run, {w}; the resumed run may not "
@@ -581,7 +583,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             + (f"resuming at {at:,} env steps; " if at else "")
             + "compiling ..."
         )
-        progress["p"] = Progress(prog.cfg.train.num_env_steps, len(prog.points) * seeds, quiet=args.quiet)
+        progress["p"] = Progress(
+            prog.cfg.train.num_env_steps, len(prog.points) * seeds, quiet=args.quiet, start_env_steps=at
+        )
 
     stopper = _StopOnSignal()
     try:

@@ -204,9 +204,16 @@ class Progress:
     """One status line per chunk on stderr: env steps, throughput, latest eval return, ETA."""
 
     def __init__(
-        self, total_env_steps: int, num_seeds: int, stream: TextIO | None = None, quiet: bool = False
+        self,
+        total_env_steps: int,
+        num_seeds: int,
+        stream: TextIO | None = None,
+        quiet: bool = False,
+        start_env_steps: int = 0,
     ):
+        """``start_env_steps``: where a resumed run starts (the ETA uses this session's steps only)."""
         self.total = total_env_steps
+        self.start_steps = int(start_env_steps)
         self.num_seeds = num_seeds
         self.stream = stream if stream is not None else sys.stderr
         self.quiet = quiet
@@ -230,7 +237,7 @@ class Progress:
         if self.quiet:
             return
         elapsed = time.time() - self.start
-        rate = env_steps / elapsed if elapsed > 0 else 0.0
+        rate = (env_steps - self.start_steps) / elapsed if elapsed > 0 else 0.0
         eta = (self.total - env_steps) / rate if rate > 0 else float("nan")
         parts = [f"{env_steps:>10,}/{self.total:,} env steps per seed"]
         if sps is not None:

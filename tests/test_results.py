@@ -197,3 +197,22 @@ def test_empty_eval_file(tmp_path, capsys):
     (run / "eval.csv").write_text(",".join(EVAL_COLUMNS) + "\n")  # killed before the first evaluation
     assert main(["table", str(run), "--kind", "late"]) == 2
     assert f"eval.csv of run directory {run} has no rows yet" in capsys.readouterr().err
+
+
+def test_progress_eta_of_a_resumed_run_counts_this_sessions_steps():
+    """A run resumed at 500 of 1,100 steps that did 100 steps in 10 s has 50 s left, not 5 s."""
+    import io
+    import time
+
+    from mjxrl.logging import Progress
+
+    out = io.StringIO()
+    progress = Progress(1100, 2, stream=out, start_env_steps=500)
+    progress.start = time.time() - 10.0
+    progress.chunk(600, 20.0)
+    assert "ETA 0:00:50" in out.getvalue()
+    fresh = io.StringIO()
+    p0 = Progress(1100, 2, stream=fresh)
+    p0.start = time.time() - 10.0
+    p0.chunk(100, 20.0)
+    assert "ETA 0:01:40" in fresh.getvalue()
