@@ -61,13 +61,14 @@ class Physics:
 
 
 #: Named physics presets. "faithful" keeps the model. "fast": a quarter of the gym models' solver
-#: iterations (100 -> 25, line search 50 -> 12) and no Euler damping. "brax": brax's own MJX speed
+#: iterations (100 -> 25, line search 50 -> 12), Euler damping kept (dropping it cost halfcheetah 13%
+#: of |qvel| per step for ~1% speed on CPU; docs/envs.md). "brax": brax's own MJX speed
 #: setting for ant/humanoid (Newton, 1 iteration, 4 line-search iterations, no Euler damping), the
 #: "1/4" rows of shared/MEASURED.md (~10x faster than faithful on the GPU); it can diverge where the
 #: others do not (the NaN guard resets such envs). Fidelity and speed of each: docs/envs.md.
 PHYSICS_PRESETS: dict[str, dict[str, Any]] = {
     "faithful": {},
-    "fast": {"iterations": 25, "ls_iterations": 12, "disable_eulerdamp": True},
+    "fast": {"iterations": 25, "ls_iterations": 12},
     "brax": {"iterations": 1, "ls_iterations": 4, "disable_eulerdamp": True},
 }
 

@@ -290,7 +290,9 @@ def test_physics_presets_apply():
     eulerdamp = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
     assert not faithful.disableflags & eulerdamp
     assert (fast.mj_model.opt.iterations, fast.mj_model.opt.ls_iterations) == (25, 12)
-    assert fast.mj_model.opt.disableflags & eulerdamp
+    assert not fast.mj_model.opt.disableflags & eulerdamp  # kept: it is nearly free (docs/envs.md)
+    brax = envs.make("walker-walk", physics=envs.PHYSICS_PRESETS["brax"])
+    assert brax.mj_model.opt.disableflags & eulerdamp
     custom = envs.make("hopper-hop", physics={"solver": "cg", "iterations": 7})
     assert custom.mj_model.opt.solver == mujoco.mjtSolver.mjSOL_CG and custom.mj_model.opt.iterations == 7
 
