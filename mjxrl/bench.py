@@ -205,7 +205,10 @@ def physics_presets(cfg: Config, num_steps: int) -> list[dict[str, Any]]:
     picks = len(range(0, num_steps, 10)) * n
     ref_states = ref_qvel = ref_qpos = acts = None
     out = []
-    for name, physics in PHYSICS_PRESETS.items():
+    # "faithful" first: its rollout is the reference of the others.
+    order = ["faithful", *(name for name in PHYSICS_PRESETS if name != "faithful")]
+    for name in order:
+        physics = PHYSICS_PRESETS[name]
         env = make_env(cfg.env.name, physics=physics, **cfg.env.task)
         run = rollout(env)
         t0 = time.perf_counter()
@@ -214,7 +217,7 @@ def physics_presets(cfg: Config, num_steps: int) -> list[dict[str, Any]]:
         t0 = time.perf_counter()
         states, finite = _block(run(keys))
         elapsed = time.perf_counter() - t0
-        if ref_states is None:  # the first preset is "faithful": the reference
+        if ref_states is None:  # faithful
             ref_states = jax.tree.map(lambda x: x[::10].reshape((picks, *x.shape[2:])), states)
             acts = actions[::10].reshape((picks, -1))
             ref_qpos = np.asarray(states.pipeline_state.qpos)
