@@ -11,14 +11,14 @@ stamp() { echo "$1 rc=$2 wall_ms=$(( ($(date +%s%N) - $3) / 1000000 ))" >> "$out
 if [ "$part" = learner_brax ] || [ "$part" = learner ]; then
   for s in 1 16; do for a in sac aqe redq tqc; do
     t0=$(date +%s%N)
-    timeout 25 python3 -m mjxrl bench --env hopper --algo "$a" --learner --seeds "$s" >> "$out/learner.jsonl" 2>> "$out/learner_err.txt"
+    timeout 55 python3 -m mjxrl bench --env hopper --algo "$a" --learner --seeds "$s" >> "$out/learner.jsonl" 2>> "$out/learner_err.txt"
     stamp "learner $a $s" $? "$t0"
   done; done
 fi
 if [ "$part" = learner_min ]; then  # the learner part in the order that matters most, for a short call
   for sa in "aqe 16" "sac 16" "redq 16" "tqc 16" "aqe 1" "sac 1" "redq 1" "tqc 1"; do
     set -- $sa; t0=$(date +%s%N)
-    timeout 25 python3 -m mjxrl bench --env hopper --algo "$1" --learner --seeds "$2" >> "$out/learner.jsonl" 2>> "$out/learner_err.txt"
+    timeout 55 python3 -m mjxrl bench --env hopper --algo "$1" --learner --seeds "$2" >> "$out/learner.jsonl" 2>> "$out/learner_err.txt"
     stamp "learner $1 $2" $? "$t0"
   done
 fi

@@ -184,6 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .offline import dataset_cli
 
     dataset_cli.add_parser(sub)
+    from . import reproduce
+
+    reproduce.add_parser(sub)
 
     plot = sub.add_parser("plot", help="learning curves (mean +/- std over seeds) of run directories")
     plot.add_argument("runs", nargs="+", metavar="RUN_DIR", help="directories written by `mjxrl train`")
@@ -768,6 +771,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from .offline.offline_cli import cmd_offline
 
             return cmd_offline(args)
+        if args.command == "reproduce":
+            from . import reproduce
+
+            return reproduce.handle(args)
         if args.command == "dataset":
             from .offline import dataset_cli
 
