@@ -847,7 +847,10 @@ def _resume_argv(root: str, job: Job) -> list[str]:
 
 def device_name() -> str:
     """The accelerator jobs run on, asked of a separate process (this one never touches jax)."""
-    code = "import jax; d = jax.devices()[0]; print(f'{d.platform} {d.device_kind} x{jax.device_count()}')"
+    code = (
+        "import jax; d = jax.devices()[0]; k = d.device_kind; "
+        "print((k if k.lower() == d.platform else f'{d.platform} {k}') + f' x{jax.device_count()}')"
+    )
     try:
         p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
         return p.stdout.strip().splitlines()[-1] if p.returncode == 0 and p.stdout.strip() else "unknown"

@@ -152,3 +152,18 @@ def test_runner_budget_stop_and_resume(tmp_path, monkeypatch):
     assert len(rows) == len(set(rows)) == 2 * 4  # 2 seeds x evaluations at 1000..4000
     assert rp.run(root, ["tiny"], o, log=lines.append) == 0  # nothing left to do
     assert json.load(open(os.path.join(root, rp.LEDGER_FILE)))["jobs"]["tiny/point-sop"]["attempts"] == 2
+
+
+def test_cli(tmp_path, capsys):
+    from mjxrl.cli import main
+
+    assert main(["reproduce", "list", "qbias", "--commands"]) == 0
+    out = capsys.readouterr().out
+    assert "qbias: AQE ablation" in out and "--grid algo.keep_k=4,10,16,20" in out
+    assert main(["reproduce", "run", "nope", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown comparison nope; valid: sop, ere" in capsys.readouterr().err
+    assert main(["reproduce", "run", "qbias", "--out", str(tmp_path / "x"), "--physics", "slow"]) == 2
+    assert "--physics 'slow'; valid: faithful, fast, brax" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()  # nothing was written for bad input
+    assert main(["reproduce", "report", str(tmp_path)]) == 2
+    assert "has no plan.json" in capsys.readouterr().err
