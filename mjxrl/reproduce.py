@@ -600,6 +600,8 @@ def _offline_comparison():
                             str(epochs),
                             "--quiet",
                         )
+                        if a == "bail" and epochs != 100:  # the thesis' 50 envelope epochs of 100, scaled
+                            argv += ("--set", f"algo.envelope_epochs={epochs / 2:g}")
                         out.append(
                             Job(
                                 f"{cid}/{env}-{batch}-B{b}-{a}",

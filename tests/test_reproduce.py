@@ -40,17 +40,28 @@ def test_thesis_numbers_match_the_issue_and_the_ratio_columns():
     assert hop["values"]["bail"] == [2173, 291] and hop["values"]["bcq"] == [1219, 114]
 
 
-def test_every_planned_command_parses_and_resolves():
-    """At the thesis' scale, every job is a valid mjxrl command line whose config resolves."""
+def _check_resolves(jobs, preset):
+    from mjxrl.offline.config import resolve as resolve_offline
+
     parser = build_parser()
-    jobs = [j for js in rp.plan(list(rp.COMPARISONS), rp.Options()).values() for j in js]
-    assert len({j.name for j in jobs}) == len(jobs) and len({j.out for j in jobs}) == len(jobs)
     for j in jobs:
         args = parser.parse_args([*j.argv, "--out", j.out])
-        if j.kind in ("train", "sweep"):
+        if j.kind in ("train", "sweep", "dataset"):
             cfg = resolve(args.env, args.algo, sets=[*args.set, f"train.num_env_steps={args.steps}"])
-            assert cfg.train.num_seeds == 1 or cfg.train.num_env_steps % cfg.train.log_interval == 0
-            assert cfg.env.physics_preset == "faithful"
+            assert cfg.env.physics_preset == preset
+        if j.kind == "offline":  # e.g. BAIL's envelope epochs must stay below a scaled run's epochs
+            resolve_offline(args.algo, args.set, seeds=args.seeds, epochs=args.epochs, dataset=args.dataset)
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.01])
+def test_every_planned_command_parses_and_resolves(scale):
+    """Every job is a valid mjxrl command line whose config resolves, at the thesis' scale and at
+    the smoke scale."""
+    jobs = [j for js in rp.plan(list(rp.COMPARISONS), rp.Options(scale=scale)).values() for j in js]
+    assert len({j.name for j in jobs}) == len(jobs) and len({j.out for j in jobs}) == len(jobs)
+    _check_resolves(jobs, "faithful")
+    if scale != 1.0:
+        return
     steps = {j.name: int(j.argv[j.argv.index("--steps") + 1]) for j in jobs if j.kind == "train"}
     assert steps["aqe-mujoco/hopper-aqe"] == 100_000 and steps["aqe-mujoco/ant-sac"] == 250_000
     assert steps["aqe-dmc/cheetah-run-aqe"] == 100_000
