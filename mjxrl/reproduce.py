@@ -86,6 +86,7 @@ class Options:
     physics: str = "faithful"
     envs: tuple[str, ...] = ()  # empty: the comparison's own envs
     sets: tuple[str, ...] = ()  # extra --set for every online job
+    algos: tuple[str, ...] = ()  # empty: all of the comparison's algos (online and offline learners)
 
     def steps(self, thesis_steps: int, unit: int = 1000) -> int:
         """``thesis_steps * scale`` rounded to a multiple of ``unit`` (at least 2 units)."""
@@ -246,8 +247,16 @@ def _run_seed_values(run: results.Run, metric: str, at: float | None, frac: floa
     return np.array(vals)
 
 
+def _job(js: list[Job], name: str) -> Job:
+    """The planned job of that name, or an "unplanned" stand-in (left out by --algos) that has no
+    results."""
+    return next((j for j in js if j.name == name), Job(name, "unplanned", (), ""))
+
+
 def _load(root: str, job: Job) -> list[results.Run] | None:
     """The job's runs (a sweep: one per point), or None while it has no eval.csv rows."""
+    if job.kind == "unplanned":
+        return None
     path = os.path.join(root, job.out)
     try:
         runs = results.load_sweep(path) if job.kind == "sweep" else [results.load_run(path)]
@@ -259,6 +268,8 @@ def _load(root: str, job: Job) -> list[results.Run] | None:
 
 
 def _score(root: str, job: Job) -> np.ndarray | None:
+    if job.kind == "unplanned":
+        return None
     try:
         with open(os.path.join(root, job.out, "score.json")) as f:
             return np.array(json.load(f)["per_seed"], dtype=float)
@@ -322,7 +333,7 @@ def _table_comparison(cid, title, where, table_id, algos, envs, extra=None, note
             at = o.steps(row["at"])
             cells: dict[str, Any] = {"env": env, "at (ours)": f"{at:,}"}
             for algo in algos:
-                job = next(j for j in js if j.name == f"{cid}/{env}-{algo}")
+                job = _job(js, f"{cid}/{env}-{algo}")
                 runs = _load(root, job)
                 if runs is None:
                     cells[f"{algo} ours"] = "not run"
@@ -371,7 +382,7 @@ def _figure_comparison(cid, title, where, algos, envs, claims_of, horizon=300_00
         for env in use_envs:
             cells = {"env": env}
             for algo in algos:
-                job = next(j for j in js if j.name == f"{cid}/{env}-{algo}")
+                job = _job(js, f"{cid}/{env}-{algo}")
                 runs = _load(root, job)
                 if runs is None:
                     cells[algo] = "not run"
@@ -404,7 +415,7 @@ def _squash_comparison():
         values, runs_all = {}, []
         for env in use_envs:
             for algo in algos:
-                job = next(j for j in js if j.name == f"{cid}/{env}-{algo}")
+                job = _job(js, f"{cid}/{env}-{algo}")
                 runs = _load(root, job)
                 cells = {"env": env, "algo": algo}
                 if runs is None:
@@ -487,7 +498,7 @@ def _qbias_comparison():
         sec = Section(columns=["env", "setting", *metrics])
         values, runs_all, claims = {}, [], []
         for env in use_envs:
-            sweep_job = next(j for j in js if j.name == f"{cid}/{env}-keep_k")
+            sweep_job = _job(js, f"{cid}/{env}-keep_k")
             points = _load(root, sweep_job)
             settings: list[tuple[str, results.Run | None]] = []
             if points is None:
@@ -497,7 +508,7 @@ def _qbias_comparison():
                 by_k = {float(r.config["algo"]["keep_k"]): r for r in points}
                 settings += [(f"K={k}", by_k.get(float(k))) for k in QBIAS_K]
             for n in QBIAS_N:
-                job = next(j for j in js if j.name == f"{cid}/{env}-aqe-N{n}")
+                job = _job(js, f"{cid}/{env}-aqe-N{n}")
                 runs = _load(root, job)
                 if runs is None:
                     sec.missing.append(job.name)
@@ -628,7 +639,7 @@ def _offline_comparison():
                     key = f"{batch} {env} B{b}"
                     cells = {"batch": key}
                     for a in OFFLINE_ALGOS:
-                        job = next(j for j in js if j.name == f"{cid}/{env}-{batch}-B{b}-{a}")
+                        job = _job(js, f"{cid}/{env}-{batch}-B{b}-{a}")
                         v = _score(root, job)
                         if v is None:
                             sec.missing.append(job.name)
@@ -772,7 +783,23 @@ def plan(ids: Sequence[str], o: Options) -> dict[str, list[Job]]:
         raise ReproduceError(
             f"--seeds {o.seeds}: at least 2 are needed for a mean ± std (thesis: {THESIS_SEEDS})"
         )
-    return {i: COMPARISONS[i].jobs(o, envs_of(COMPARISONS[i], o)) for i in ids}
+    out = {i: COMPARISONS[i].jobs(o, envs_of(COMPARISONS[i], o)) for i in ids}
+    if o.algos:
+        known = {_algo_of(j) for js in out.values() for j in js} - {None}
+        bad = [a for a in o.algos if a not in known]
+        if bad:
+            raise ReproduceError(
+                f"--algos {','.join(bad)}: not an algo of {', '.join(ids)}; valid: {', '.join(sorted(known))}"
+            )
+        out = {i: [j for j in js if _algo_of(j) in (None, *o.algos)] for i, js in out.items()}
+    return out
+
+
+def _algo_of(job: Job) -> str | None:
+    """The algo (or offline learner) a job trains; None for dataset generation, which --algos keeps."""
+    if job.kind == "dataset" or "--algo" not in job.argv:
+        return None
+    return job.argv[job.argv.index("--algo") + 1]
 
 
 # ------------------------------------------------------------------------------------------ runner
@@ -798,7 +825,14 @@ def _write_json(path: str, obj: Any) -> None:
 
 
 def _options_from(d: dict[str, Any]) -> Options:
-    return Options(float(d["scale"]), int(d["seeds"]), str(d["physics"]), tuple(d["envs"]), tuple(d["sets"]))
+    return Options(
+        float(d["scale"]),
+        int(d["seeds"]),
+        str(d["physics"]),
+        tuple(d["envs"]),
+        tuple(d["sets"]),
+        tuple(d.get("algos", ())),
+    )
 
 
 def record_plan(root: str, ids: Sequence[str], o: Options) -> dict[str, list[Job]]:
@@ -832,6 +866,8 @@ def _describe(o: Options) -> str:
     parts = [f"--scale {o.scale:g}", f"--seeds {o.seeds}", f"--physics {o.physics}"]
     if o.envs:
         parts.append(f"--envs {','.join(o.envs)}")
+    if o.algos:
+        parts.append(f"--algos {','.join(o.algos)}")
     parts += [f"--set {s}" for s in o.sets]
     return " ".join(parts)
 
@@ -1065,6 +1101,9 @@ def _options_args(p, ids: str = "+") -> None:
     p.add_argument("--physics", default="faithful", help="env.physics_preset of every job (default faithful)")
     p.add_argument("--envs", default="", help="comma-separated subset of the comparisons' envs")
     p.add_argument(
+        "--algos", default="", help="comma-separated subset of the comparisons' algos / offline learners"
+    )
+    p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="extra override for every online job"
     )
 
@@ -1108,7 +1147,8 @@ def add_parser(sub) -> None:
 def _options(args) -> tuple[list[str], Options]:
     ids = list(COMPARISONS) if not args.ids or "all" in args.ids else list(dict.fromkeys(args.ids))
     envs = tuple(e for e in args.envs.split(",") if e)
-    return ids, Options(args.scale, args.seeds, args.physics, envs, tuple(args.set))
+    algos = tuple(a for a in args.algos.split(",") if a)
+    return ids, Options(args.scale, args.seeds, args.physics, envs, tuple(args.set), algos)
 
 
 def handle(args) -> int:

@@ -79,6 +79,10 @@ def test_plan_errors_and_refusal(tmp_path):
         rp.plan(["qbias"], rp.Options(envs=("ant",)))
     with pytest.raises(rp.ReproduceError, match="--scale 2"):
         rp.plan(["qbias"], rp.Options(scale=2))
+    with pytest.raises(rp.ReproduceError, match="--algos nope: not an algo of offline; valid: bail, bc, bcq"):
+        rp.plan(["offline"], rp.Options(algos=("nope",)))
+    only = rp.plan(["offline"], rp.Options(envs=("hopper",), algos=("bail",)))["offline"]
+    assert {j.kind for j in only} == {"dataset", "offline"} and len(only) == 3 + 3 * 2  # gens kept
     root = str(tmp_path / "r")
     rp.record_plan(root, ["qbias"], rp.Options(scale=0.01))
     before = open(os.path.join(root, rp.PLAN_FILE)).read()
@@ -124,6 +128,15 @@ def test_report_verdicts_from_run_directories(tmp_path):
     assert rows["hopper: aqe > tqc at 100,000 (thesis 3345 vs 1807)"] == "contradicted"
     assert rows["hopper: aqe > redq at 100,000 (thesis 3345 vs 2747)"] == "inconclusive"
     assert "3020 ± 14 (5)" in text and "| 3345 |" in text  # ours (mean ± std (n)) next to the thesis
+    # a subset of the algos: the claims about the others are "missing", the rest unchanged
+    root3 = str(tmp_path / "r3")
+    jobs3 = rp.record_plan(root3, ["aqe-mujoco"], rp.Options(envs=("hopper",), algos=("sac", "aqe")))
+    assert [j.name for j in jobs3["aqe-mujoco"]] == ["aqe-mujoco/hopper-sac", "aqe-mujoco/hopper-aqe"]
+    for algo, level in (("aqe", 3000), ("sac", 1000)):
+        _fake_run(root3, by[algo], level + base, 100_000)
+    text3 = rp.report(root3)
+    assert "| hopper: aqe > sac at 100,000 (thesis 3345 vs 1456) | confirmed |" in text3
+    assert "| hopper: aqe > tqc at 100,000 (thesis 3345 vs 1807) | missing |" in text3
     # fewer seeds than the thesis: the same statistics, every verdict "not comparable"
     root2 = str(tmp_path / "r2")
     jobs2 = rp.record_plan(root2, ["aqe-mujoco"], rp.Options(envs=("hopper",), seeds=3))["aqe-mujoco"]
