@@ -267,6 +267,14 @@ def _load(root: str, job: Job) -> list[results.Run] | None:
     return runs
 
 
+def _runs_of(root: str, js: list[Job], name: str, sec: Section) -> list[results.Run] | None:
+    """The runs of job ``name`` (None, noted in ``sec.missing``, while it has none)."""
+    runs = _load(root, _job(js, name))
+    if runs is None:
+        sec.missing.append(name)
+    return runs
+
+
 def _score(root: str, job: Job) -> np.ndarray | None:
     if job.kind == "unplanned":
         return None
@@ -287,10 +295,10 @@ def _pair_verdicts(sec: Section, claims: Sequence[Claim], values: dict[tuple[str
         sec.verdicts.append((c.text, v, ev))
 
 
-def _plot(root: str, comp: str, runs: list[results.Run], metrics: str, sec: Section, name: str = "") -> None:
+def _plot(root: str, comp: str, runs: list[results.Run], metrics: str, sec: Section) -> None:
     if not runs:
         return
-    rel = os.path.join("figures", f"{comp}{name}.png")
+    rel = os.path.join("figures", f"{comp}.png")
     try:
         results.plot(runs, metrics.split(","), os.path.join(root, rel), title=comp)
     except results.ResultsError as e:  # no matplotlib, or nothing to draw yet
@@ -306,8 +314,7 @@ def _table_comparison(cid, title, where, table_id, algos, envs, extra=None, note
     """Each (env, algo) trained to the table's `at` for that env; cells compared at that step."""
 
     def at_of(data, env):
-        row = next((r for r in thesis_table(data, table_id)["row"] if r["env"] == env), None)
-        return None if row is None else row
+        return next((r for r in thesis_table(data, table_id)["row"] if r["env"] == env), None)
 
     def jobs(o: Options, use_envs):
         data = thesis_data()
@@ -333,11 +340,9 @@ def _table_comparison(cid, title, where, table_id, algos, envs, extra=None, note
             at = o.steps(row["at"])
             cells: dict[str, Any] = {"env": env, "at (ours)": f"{at:,}"}
             for algo in algos:
-                job = _job(js, f"{cid}/{env}-{algo}")
-                runs = _load(root, job)
+                runs = _runs_of(root, js, f"{cid}/{env}-{algo}", sec)
                 if runs is None:
                     cells[f"{algo} ours"] = "not run"
-                    sec.missing.append(job.name)
                 else:
                     runs_all += runs
                     v = _run_seed_values(runs[0], "return_mean", at)
@@ -382,11 +387,9 @@ def _figure_comparison(cid, title, where, algos, envs, claims_of, horizon=300_00
         for env in use_envs:
             cells = {"env": env}
             for algo in algos:
-                job = _job(js, f"{cid}/{env}-{algo}")
-                runs = _load(root, job)
+                runs = _runs_of(root, js, f"{cid}/{env}-{algo}", sec)
                 if runs is None:
                     cells[algo] = "not run"
-                    sec.missing.append(job.name)
                     continue
                 runs_all += runs
                 values[(env, algo)] = v = _run_seed_values(runs[0], "return_mean", None, last=FINAL_EVALS)
@@ -415,11 +418,9 @@ def _squash_comparison():
         values, runs_all = {}, []
         for env in use_envs:
             for algo in algos:
-                job = _job(js, f"{cid}/{env}-{algo}")
-                runs = _load(root, job)
+                runs = _runs_of(root, js, f"{cid}/{env}-{algo}", sec)
                 cells = {"env": env, "algo": algo}
                 if runs is None:
-                    sec.missing.append(job.name)
                     sec.rows.append({**cells, **{m: "not run" for m in metrics}})
                     continue
                 runs_all += runs
@@ -498,20 +499,11 @@ def _qbias_comparison():
         sec = Section(columns=["env", "setting", *metrics])
         values, runs_all, claims = {}, [], []
         for env in use_envs:
-            sweep_job = _job(js, f"{cid}/{env}-keep_k")
-            points = _load(root, sweep_job)
-            settings: list[tuple[str, results.Run | None]] = []
-            if points is None:
-                sec.missing.append(sweep_job.name)
-                settings += [(f"K={k}", None) for k in QBIAS_K]
-            else:
-                by_k = {float(r.config["algo"]["keep_k"]): r for r in points}
-                settings += [(f"K={k}", by_k.get(float(k))) for k in QBIAS_K]
+            points = _runs_of(root, js, f"{cid}/{env}-keep_k", sec) or []
+            by_k = {float(r.config["algo"]["keep_k"]): r for r in points}
+            settings = [(f"K={k}", by_k.get(float(k))) for k in QBIAS_K]
             for n in QBIAS_N:
-                job = _job(js, f"{cid}/{env}-aqe-N{n}")
-                runs = _load(root, job)
-                if runs is None:
-                    sec.missing.append(job.name)
+                runs = _runs_of(root, js, f"{cid}/{env}-aqe-N{n}", sec)
                 settings.append((f"N={n}", None if runs is None else runs[0]))
             for label, run in settings:
                 cells = {"env": env, "setting": label}
