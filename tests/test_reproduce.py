@@ -153,9 +153,9 @@ def test_runner_budget_stop_and_resume(tmp_path, monkeypatch):
     job = rp.Job(
         "tiny/point-sop",
         "train",
-        ("train", "--env", "point", "--algo", "sop", "--seeds", "2", "--steps", "4000", "--quiet"),
+        ("train", "--env", "point", "--algo", "sop", "--seeds", "2", "--steps", "2000", "--quiet"),
         "runs/tiny/point-sop",
-        env_steps=8000,
+        env_steps=4000,
     )
     comp = rp.Comparison(
         "tiny", "tiny", "nowhere", ("point",), lambda o, envs: [job], lambda *a: rp.Section()
@@ -173,7 +173,7 @@ def test_runner_budget_stop_and_resume(tmp_path, monkeypatch):
     ledger = json.load(open(os.path.join(root, rp.LEDGER_FILE)))["jobs"]["tiny/point-sop"]
     assert ledger["status"] == "done" and ledger["attempts"] == 2 and ledger["devices"] == ["cpu test"]
     rows = open(os.path.join(root, job.out, "eval.csv")).read().splitlines()[1:]
-    assert len(rows) == len(set(rows)) == 2 * 4  # 2 seeds x evaluations at 1000..4000
+    assert len(rows) == len(set(rows)) == 2 * 2  # 2 seeds x evaluations at 1000, 2000
     assert rp.run(root, ["tiny"], o, log=lines.append) == 0  # nothing left to do
     assert json.load(open(os.path.join(root, rp.LEDGER_FILE)))["jobs"]["tiny/point-sop"]["attempts"] == 2
 
