@@ -23,6 +23,7 @@ then reads "not comparable" with the reason.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -55,8 +56,10 @@ class ReproduceError(ValueError):
 # ------------------------------------------------------------------------------------------ thesis
 
 
+@functools.cache
 def thesis_data() -> dict[str, Any]:
-    """``configs/reproduction/thesis.toml``: the thesis' tables and claims, with line numbers."""
+    """``configs/reproduction/thesis.toml``: the thesis' tables and claims, with line numbers
+    (read once per process; callers only read it)."""
     from importlib import resources
 
     text = resources.files("mjxrl.configs").joinpath("reproduction/thesis.toml").read_text()
