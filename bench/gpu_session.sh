@@ -3,10 +3,11 @@
 # Usage on the device machine, after `source .whl/install.sh`:
 #   bash bench/gpu_session.sh learner_brax $OUT   # issue 4 learner rates, issue 5 Brax side by side
 #   bash bench/gpu_session.sh sweep_dmc $OUT      # issue 8 sweep vs single runs, issue 7 DMC raw rates
-part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown}
+part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train}
 out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
+CMDBUF="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 stamp() { echo "$1 rc=$2 wall_ms=$(( ($(date +%s%N) - $3) / 1000000 ))" >> "$out/rc.txt"; }
 if [ "$part" = learner_brax ] || [ "$part" = learner ]; then
   for s in 1 16; do for a in sac aqe redq tqc; do
@@ -69,5 +70,29 @@ if [ "$part" = thesis ]; then
       >> "$out/thesis.jsonl" 2>> "$out/thesis_err.txt"
     stamp "thesis $a $s" $? "$t0"
   done; done
+fi
+if [ "$part" = graphs ]; then
+  # Issue 5 item 4: MJX's solver is a while loop whose predicate XLA copies to the host every iteration.
+  # With WHILE/CONDITIONAL command buffers (CUDA graph conditional nodes) the loop stays on the device.
+  for v in default cmdbuf; do
+    flags=""; [ "$v" = cmdbuf ] && flags="$CMDBUF"
+    t0=$(date +%s%N)
+    XLA_FLAGS="$flags" MJXRL_NO_COMPILE_CACHE=1 timeout 90 python3 -m mjxrl bench --env hopper --algo sac --no-train \
+      --raw-steps 50 --seeds 16 --set env.physics_preset=fast 2>> "$out/graphs_err.txt" \
+      | sed "s/^{/{\"xla_variant\": \"$v\", /" >> "$out/graphs.jsonl"
+    stamp "graphs raw $v" "${PIPESTATUS[0]}" "$t0"
+  done
+fi
+if [ "$part" = graphs_train ]; then
+  # The same flags on the whole thesis-mode loop, plus GEMM autotuning off (compile time).
+  for v in default cmdbuf cmdbuf_noautotune; do
+    case $v in default) flags="";; cmdbuf) flags="$CMDBUF";; *) flags="$CMDBUF --xla_gpu_autotune_level=0";; esac
+    t0=$(date +%s%N)
+    XLA_FLAGS="$flags" MJXRL_NO_COMPILE_CACHE=1 timeout 170 python3 -m mjxrl bench --env hopper --algo sac --seeds 16 \
+      --raw-steps 50 --chunks 2 --set env.physics_preset=fast --set buffer.capacity=100000 \
+      --set train.log_interval=200 2>> "$out/graphs_train_err.txt" \
+      | sed "s/^{/{\"xla_variant\": \"$v\", /" >> "$out/graphs_train.jsonl"
+    stamp "graphs train $v" "${PIPESTATUS[0]}" "$t0"
+  done
 fi
 cat "$out"/gpu.txt "$out"/*.json* "$out/rc.txt" 2>/dev/null
