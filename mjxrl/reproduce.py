@@ -1063,16 +1063,20 @@ def report(root: str, md: str | None = None, commit: str = "") -> str:
     return text
 
 
-def describe_plan(ids: Sequence[str], o: Options) -> str:
-    """What `reproduce list` / `run --dry-run` print: per comparison, its jobs and env steps."""
+def describe_plan(ids: Sequence[str], o: Options, commands: bool = False) -> str:
+    """What `reproduce list` / `run --dry-run` print: per comparison, its jobs and env steps
+    (and, with ``commands``, every job's command line after the summary)."""
+    planned = plan(ids, o)
     out = []
-    for cid, js in plan(ids, o).items():
+    for cid, js in planned.items():
         comp = COMPARISONS[cid]
         steps = sum(j.env_steps for j in js)
         out.append(f"{cid}: {comp.title} ({comp.where})")
         out.append(
             f"  envs {', '.join(envs_of(comp, o))}; {len(js)} jobs; {steps:,} online env steps over all seeds"
         )
+    if commands:
+        out += ["  " + j.command(".") for js in planned.values() for j in js]
     return "\n".join(out)
 
 
@@ -1161,11 +1165,7 @@ def handle(args) -> int:
         if o.physics not in PHYSICS_PRESETS:
             raise ReproduceError(f"--physics {o.physics!r}; valid: {', '.join(PHYSICS_PRESETS)}")
         if cmd == "list" or args.dry_run:
-            print(describe_plan(ids, o))
-            if getattr(args, "commands", False) or cmd == "run":
-                for js in plan(ids, o).values():
-                    for j in js:
-                        print("  " + j.command("."))
+            print(describe_plan(ids, o, commands=getattr(args, "commands", False) or cmd == "run"))
             return 0
         return run(args.out, ids, o, args.budget_s, args.retry_failed)
     except ReproduceError as e:
