@@ -7,6 +7,7 @@ part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis
 out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
+BASE_XLA="${XLA_FLAGS:-}"  # whatever the device image sets stays
 CMDBUF="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 stamp() { echo "$1 rc=$2 wall_ms=$(( ($(date +%s%N) - $3) / 1000000 ))" >> "$out/rc.txt"; }
 if [ "$part" = learner_brax ] || [ "$part" = learner ]; then
@@ -75,7 +76,7 @@ if [ "$part" = graphs ]; then
   # Issue 5 item 4: MJX's solver is a while loop whose predicate XLA copies to the host every iteration.
   # With WHILE/CONDITIONAL command buffers (CUDA graph conditional nodes) the loop stays on the device.
   for v in default cmdbuf; do
-    flags=""; [ "$v" = cmdbuf ] && flags="$CMDBUF"
+    flags="$BASE_XLA"; [ "$v" = cmdbuf ] && flags="$BASE_XLA $CMDBUF"
     t0=$(date +%s%N)
     XLA_FLAGS="$flags" MJXRL_NO_COMPILE_CACHE=1 timeout 90 python3 -m mjxrl bench --env hopper --algo sac --no-train \
       --raw-steps 50 --seeds 16 --set env.physics_preset=fast 2>> "$out/graphs_err.txt" \
@@ -86,7 +87,7 @@ fi
 if [ "$part" = graphs_train ]; then
   # The same flags on the whole thesis-mode loop, plus GEMM autotuning off (compile time).
   for v in default cmdbuf cmdbuf_noautotune; do
-    case $v in default) flags="";; cmdbuf) flags="$CMDBUF";; *) flags="$CMDBUF --xla_gpu_autotune_level=0";; esac
+    case $v in default) flags="$BASE_XLA";; cmdbuf) flags="$BASE_XLA $CMDBUF";; *) flags="$BASE_XLA $CMDBUF --xla_gpu_autotune_level=0";; esac
     t0=$(date +%s%N)
     XLA_FLAGS="$flags" MJXRL_NO_COMPILE_CACHE=1 timeout 170 python3 -m mjxrl bench --env hopper --algo sac --seeds 16 \
       --raw-steps 50 --chunks 2 --set env.physics_preset=fast --set buffer.capacity=100000 \
