@@ -3,7 +3,7 @@
 # Usage on the device machine, after `source .whl/install.sh`:
 #   bash bench/gpu_session.sh learner_brax $OUT   # issue 4 learner rates, issue 5 Brax side by side
 #   bash bench/gpu_session.sh sweep_dmc $OUT      # issue 8 sweep vs single runs, issue 7 DMC raw rates
-part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train}
+part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings}
 out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
@@ -95,5 +95,14 @@ if [ "$part" = graphs_train ]; then
       | sed "s/^{/{\"xla_variant\": \"$v\", /" >> "$out/graphs_train.jsonl"
     stamp "graphs train $v" "${PIPESTATUS[0]}" "$t0"
   done
+fi
+if [ "$part" = ceilings ]; then
+  # Issue 5 item 3: raw env ceilings at batch 1, 16, 256, 4096 (ENVS, default hopper; fast then faithful).
+  for e in ${ENVS:-hopper}; do for p in fast faithful; do
+    t0=$(date +%s%N)
+    timeout 280 python3 -m mjxrl bench --env "$e" --algo sac --batches 1,16,256,4096 --raw-steps 50 \
+      --set env.physics_preset=$p >> "$out/ceilings.jsonl" 2>> "$out/ceilings_err.txt"
+    stamp "ceilings $e $p" $? "$t0"
+  done; done
 fi
 cat "$out"/gpu.txt "$out"/*.json* "$out/rc.txt" 2>/dev/null

@@ -173,6 +173,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(seeds x num_envs envs, --raw-steps steps; one JSON line per preset)",
     )
     bench.add_argument(
+        "--batches",
+        metavar="B1,B2,...",
+        help="instead: the raw env ceiling at each total batch size (1 seed x B envs, random actions; "
+        "one JSON line per batch; with --set env.physics_preset=... for another preset)",
+    )
+    bench.add_argument(
         "--samplers",
         action="store_true",
         help="instead: microseconds per mini-batch of each replay sampler on a full buffer (buffer.capacity)",
@@ -642,6 +648,22 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench import brax_side_by_side
 
         print(json.dumps({"env": cfg.env.name, "num_envs": cfg.env.num_envs, **brax_side_by_side(cfg)}))
+        return 0
+    if args.batches:
+        from .bench import bench as bench_one
+        from .config import ConfigError
+
+        try:
+            batches = [int(b) for b in args.batches.split(",") if b.strip()]
+        except ValueError:
+            batches = []
+        if not batches or min(batches) < 1:
+            raise ConfigError(f"--batches {args.batches!r}: give positive integers, e.g. 1,16,256,4096")
+        for b in batches:  # one process, so a later batch's failure keeps the earlier lines
+            # No training here: the loop's intervals only have to stay valid multiples of the batch.
+            sets = [f"train.{k}={b}" for k in ("log_interval", "eval_interval", "num_env_steps")]
+            one = _resolve(args, [*extra, "train.num_seeds=1", f"env.num_envs={b}", *sets])
+            print(json.dumps(bench_one(one, args.raw_steps, 0, skip_train=True)), flush=True)
         return 0
     if args.presets:
         from .bench import physics_presets

@@ -134,6 +134,16 @@ def test_bench_prints_one_json_line(capsys):
     assert "sampler_uniform_us" in rec and "sampler_per_us" not in rec  # only the run's sampler
 
 
+def test_bench_batches_one_line_per_batch(capsys):
+    """``--batches``: the raw env ceiling at each batch (1 seed x B envs), in the order given."""
+    assert main(["bench", "--env", "point", "--algo", "sac", "--batches", "2,1", "--raw-steps", "5"]) == 0
+    recs = [json.loads(ln) for ln in capsys.readouterr().out.splitlines() if ln.strip()]
+    assert [(r["raw_batch"], r["num_envs"], r["seeds"]) for r in recs] == [(2, 2, 1), (1, 1, 1)]
+    assert all(r["raw_env_steps_per_s"] > 0 and "train_env_steps_per_s" not in r for r in recs)
+    assert main(["bench", "--env", "point", "--batches", "16,0"]) == 2
+    assert "positive integers" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_bench_presets_measures_every_preset(capsys):
     """``--presets``: one line per preset; faithful is its own reference, brax's 1 iteration differs."""
