@@ -3,7 +3,7 @@
 # Usage on the device machine, after `source .whl/install.sh`:
 #   bash bench/gpu_session.sh learner_brax $OUT   # issue 4 learner rates, issue 5 Brax side by side
 #   bash bench/gpu_session.sh sweep_dmc $OUT      # issue 8 sweep vs single runs, issue 7 DMC raw rates
-part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings}
+part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings | precision}
 out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
@@ -104,5 +104,14 @@ if [ "$part" = ceilings ]; then
       --set env.physics_preset=$p >> "$out/ceilings.jsonl" 2>> "$out/ceilings_err.txt"
     stamp "ceilings $e $p" $? "$t0"
   done; done
+fi
+if [ "$part" = precision ]; then
+  # Issue 5 item 4: the AQE learner (16 seeds) at each matmul precision (train.matmul_precision).
+  for p in highest tensorfloat32 bfloat16; do
+    t0=$(date +%s%N)
+    timeout 60 python3 -m mjxrl bench --env hopper --algo aqe --learner --seeds 16 \
+      --set train.matmul_precision=$p >> "$out/precision.jsonl" 2>> "$out/precision_err.txt"
+    stamp "precision aqe 16 $p" $? "$t0"
+  done
 fi
 cat "$out"/gpu.txt "$out"/*.json* "$out/rc.txt" 2>/dev/null

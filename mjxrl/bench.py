@@ -169,6 +169,7 @@ def learner_rate(cfg: Config, iters: int = 50) -> dict[str, float]:
         "learner_updates_per_s": updates / elapsed,
         "learner_iterations_per_s_per_seed": iters / elapsed,
         "learner_compile_s": compile_s,
+        "matmul_precision": str(jax.config.jax_default_matmul_precision),
     }
 
 
@@ -292,6 +293,7 @@ def bench(cfg: Config, raw_steps: int, train_chunks: int, skip_train: bool = Fal
         "device": getattr(dev, "device_kind", str(dev)),
         "backend": jax.default_backend(),
         "jax": jax.__version__,
+        "matmul_precision": str(jax.config.jax_default_matmul_precision),
     }
     out.update(raw_env_rate(cfg, raw_steps))
     if not skip_train:

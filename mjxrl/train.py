@@ -39,7 +39,13 @@ class Components(NamedTuple):
 
 
 def build(cfg: Config) -> Components:
-    """Instantiate env, learner and buffer from a resolved config."""
+    """Instantiate env, learner and buffer from a resolved config.
+
+    Also applies ``train.matmul_precision`` (unless "default"), before anything is traced: every
+    command (train, sweep, bench, offline) builds its components here first.
+    """
+    if cfg.train.matmul_precision != "default":
+        jax.config.update("jax_default_matmul_precision", cfg.train.matmul_precision)
     env = make_env(cfg.env.name, physics=cfg.env.physics, **cfg.env.task)
     episode_length = cfg.env.episode_length or env.episode_length
     train_env = TrainingEnv(env, episode_length)
@@ -433,7 +439,7 @@ def run(
     ``on_checkpoint``) and returns early. A chunk after which some seed's learner holds NaN/Inf raises
     ``NonFiniteError`` after ``on_chunk`` has logged that chunk, and that state is never checkpointed.
     """
-    if cfg.train.matmul_precision != "default":
+    if cfg.train.matmul_precision != "default":  # a given ``program`` was built elsewhere
         jax.config.update("jax_default_matmul_precision", cfg.train.matmul_precision)
     prog = program or compile_program(cfg)
     t = cfg.train

@@ -134,3 +134,17 @@ def test_td3_delayed_actor_updates_start_with_the_second_update():
     assert float(row["updates"][0]) == critic_updates
     assert float(row["actor_updates"][0]) == critic_updates // 2
     assert np.isfinite(row["actor_loss"][0]) and row["actor_loss"][0] != 0.0
+
+
+def test_build_applies_matmul_precision():
+    """``train.matmul_precision`` holds for every command that builds components (bench, sweep, offline),
+    not only for ``train.run``; "default" leaves jax's setting alone."""
+    old = jax.config.jax_default_matmul_precision
+    try:
+        jax.config.update("jax_default_matmul_precision", None)
+        train.build(config.resolve("point", "sac"))
+        assert jax.config.jax_default_matmul_precision is None
+        train.build(config.resolve("point", "sac", sets=["train.matmul_precision=tensorfloat32"]))
+        assert jax.config.jax_default_matmul_precision == "tensorfloat32"
+    finally:
+        jax.config.update("jax_default_matmul_precision", old)
