@@ -20,6 +20,7 @@ Samplers (thesis section 3.3.3, Table 3.1; each seed keeps its own sampler state
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -39,6 +40,7 @@ class BufferState(NamedTuple):
     pos: jax.Array  # int32: next row to write
     size: jax.Array  # int32: filled rows
     sampler: Any = None  # dict of the sampler's own arrays (None for uniform/exp)
+    obs_ring: Any = None  # shared next_obs: dict of the observation ring (None when rows store both)
 
 
 class Buffer(NamedTuple):
@@ -65,6 +67,8 @@ DEFAULT_PARAMS: dict[str, Any] = {
     "per_eps": 1e-6,
     "per_structure": "sumtree",
     "exp_lambda": 5e-6,
+    "next_obs": "stored",
+    "obs_ring_extra": 0.125,
 }
 
 
@@ -131,10 +135,14 @@ def ere_eta(eta0: float, improvement: jax.Array, max_improvement: jax.Array) -> 
     return eta0 * ratio + (1.0 - ratio)
 
 
-def make(capacity: int, sampler: str = "uniform", batch_size: int = 256, params: Any = None) -> Buffer:
+def make(
+    capacity: int, sampler: str = "uniform", batch_size: int = 256, params: Any = None, envs_per_add: int = 1
+) -> Buffer:
     """Build a buffer of ``capacity`` rows per seed drawing ``batch_size`` rows with ``sampler``.
 
     ``params`` is any object (e.g. ``config.BufferConfig``) or dict with the ``DEFAULT_PARAMS`` names.
+    With ``next_obs = "shared"`` every ``add`` must carry ``envs_per_add`` rows, one per env, in the
+    same env order each time (as the training loop's batched env step does).
     """
     if capacity < 1:
         raise ValueError(f"buffer capacity={capacity} must be >= 1")
@@ -142,7 +150,95 @@ def make(capacity: int, sampler: str = "uniform", batch_size: int = 256, params:
         raise ValueError(f"unknown sampler {sampler!r}; valid: {', '.join(SAMPLERS)}")
     if sampler == "ere" and _param(params, "ere_window") not in ("capacity", "size"):
         raise ValueError(f"ere_window={_param(params, 'ere_window')!r}; valid: capacity, size")
-    return SAMPLERS[sampler](capacity, batch_size, params)
+    buf = SAMPLERS[sampler](capacity, batch_size, params)
+    how = _param(params, "next_obs")
+    if how == "shared":
+        extra = int(math.ceil(capacity * float(_param(params, "obs_ring_extra"))))
+        return shared_obs(buf, capacity + extra + 4 * envs_per_add, envs_per_add)
+    if how != "stored":
+        raise ValueError(f"next_obs={how!r}; valid: stored, shared")
+    return buf
+
+
+def shared_obs(inner: Buffer, ring_capacity: int, num_envs: int) -> Buffer:
+    """``inner`` with its observations kept once, in a ring that each row's obs and next_obs index.
+
+    A row's ``obs`` and ``next_obs`` fields hold absolute write numbers into the ring (int32), and
+    ``sample`` gathers them back, so learners and samplers see the same transitions as with stored
+    rows. An env's obs is written anew only where it is not bit-identical to the next_obs this env
+    wrote on its previous add (episode starts, after a dropped non-finite row), so a run writes
+    about one ring row per transition plus one per episode: ``ring_capacity`` must exceed the
+    buffer capacity by the episodes its rows span. If it does not, a row would read an overwritten
+    observation; ``overflowed(state)`` turns true (it errs on the safe side by 4 x num_envs ring rows)
+    and the training loop stops the run with an error before that state is saved.
+    """
+
+    def init(example: Any) -> BufferState:
+        ring = {
+            "rows": jnp.zeros((ring_capacity, *jnp.shape(example.obs)), jnp.asarray(example.obs).dtype),
+            "count": jnp.zeros((), jnp.int32),  # ring rows ever written
+            "last": jnp.full((num_envs,), -1, jnp.int32),  # each env's latest next_obs write, -1: none
+            "overflow": jnp.zeros((), bool),
+        }
+        index = jnp.zeros((), jnp.int32)
+        return inner.init(example._replace(obs=index, next_obs=index))._replace(obs_ring=ring)
+
+    def add(state: BufferState, batch: Any, valid: jax.Array | None = None) -> BufferState:
+        n = batch.obs.shape[0]
+        if n != num_envs:
+            raise ValueError(f"shared next_obs: add() got {n} rows; this buffer was made for {num_envs} envs")
+        valid = jnp.ones((n,), bool) if valid is None else valid.astype(bool)
+        ring = state.obs_ring
+        last = ring["last"]
+        same = jnp.all(ring["rows"][jnp.maximum(last, 0) % ring_capacity] == batch.obs, axis=-1)
+        reuse = (last >= 0) & same
+        # Per env: [its obs unless reused, its next_obs if the row is kept]; env order keeps indices rising.
+        write = jnp.stack([~reuse & valid, valid], axis=1).reshape(-1)
+        values = jnp.stack([batch.obs, batch.next_obs], axis=1).reshape(2 * n, *batch.obs.shape[1:])
+        number = ring["count"] + jnp.cumsum(write) - 1
+        slots = jnp.where(write, number % ring_capacity, ring_capacity)
+        rows = ring["rows"].at[slots].set(values.astype(ring["rows"].dtype), mode="drop")
+        number = number.reshape(n, 2)
+        obs_at = jnp.where(reuse, last, number[:, 0])
+        count = ring["count"] + jnp.sum(write, dtype=jnp.int32)
+        state = inner.add(state, batch._replace(obs=obs_at, next_obs=number[:, 1]), valid)
+        # Every kept row reads ring rows written at most one add before the oldest row's add: within
+        # 4 n writes below the oldest row's obs.
+        oldest = jnp.where(state.size >= inner.capacity, state.pos, 0)
+        lowest = state.data.obs[oldest] - 4 * num_envs
+        overflow = ring["overflow"] | (count - ring_capacity > lowest)
+        ring = {
+            "rows": rows,
+            "count": count,
+            "last": jnp.where(valid, number[:, 1], -1),
+            "overflow": overflow,
+        }
+        return state._replace(obs_ring=ring)
+
+    def sample(state: BufferState, key: jax.Array, step: jax.Array | int = 0) -> Sample:
+        s = inner.sample(state, key, step)
+        return s._replace(batch=_resolve_obs(state, s.batch))
+
+    return inner._replace(init=init, add=add, sample=sample)
+
+
+def _resolve_obs(state: BufferState, rows: Any) -> Any:
+    """Rows as stored -> transitions: with a shared ring, its observations in place of the indices."""
+    ring = state.obs_ring
+    if ring is None:
+        return rows
+    size = ring["rows"].shape[0]
+    return rows._replace(obs=ring["rows"][rows.obs % size], next_obs=ring["rows"][rows.next_obs % size])
+
+
+def transitions(state: BufferState, indices: jax.Array) -> Any:
+    """The transitions at buffer ``indices`` (observations resolved), whatever the storage layout."""
+    return _resolve_obs(state, _gather(state, indices))
+
+
+def overflowed(state: BufferState) -> jax.Array:
+    """True once a shared observation ring has overwritten an observation some row still reads."""
+    return jnp.asarray(False) if state.obs_ring is None else state.obs_ring["overflow"]
 
 
 def _uniform(capacity: int, batch_size: int, params: Any) -> Buffer:

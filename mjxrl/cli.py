@@ -385,7 +385,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from .config import ConfigError, to_json
     from .distributed import is_main
     from .logging import Progress, RunWriter, prepare_out_dir, record_session
-    from .train import NonFiniteError, compile_program, run, seed_keys
+    from .train import UnsafeStateError, compile_program, run, seed_keys
 
     start, resume_at, init_path = None, None, None
     if args.resume:
@@ -468,7 +468,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                 start=start,
                 should_stop=stopper.requested,
             )
-    except NonFiniteError as e:
+    except UnsafeStateError as e:
         last = checkpoint.latest(out)
         kept = f"the last good checkpoint is {last}" if last else "no checkpoint had been written yet"
         print(f"\nmjxrl train: error: {e} {kept}; files written so far are kept", file=sys.stderr)
@@ -510,7 +510,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from .config import ConfigError
     from .logging import Progress, prepare_out_dir, record_session
     from .sweep import check_resume, describe_plan, parse_grid, plan, resume_status, run_sweep
-    from .train import NonFiniteError
+    from .train import UnsafeStateError
 
     if not 0 < args.memory_fraction <= 1:
         raise ConfigError(f"--memory-fraction {args.memory_fraction}: must be in (0, 1]")
@@ -610,7 +610,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 resume=args.resume,
                 should_stop=stopper.requested,
             )
-    except NonFiniteError as e:
+    except UnsafeStateError as e:
         print(
             f"\nmjxrl sweep: error: {e}; files written so far and earlier checkpoints are kept in {out}",
             file=sys.stderr,

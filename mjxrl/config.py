@@ -91,6 +91,18 @@ class BufferConfig:
     exp_lambda: float = _f(
         5e-6, "EXP: rate lambda of the exponential recency density (eq. 3.6)", minimum=0.0, vmappable=True
     )
+    next_obs: str = _f(
+        "stored",
+        "stored: every row keeps obs and next_obs; shared: one observation ring that a row's obs and "
+        "next_obs index (about half the memory for large observations, same samples)",
+        choices=("stored", "shared"),
+    )
+    obs_ring_extra: float = _f(
+        0.125,
+        "shared next_obs: ring rows beyond capacity, as a fraction of it (room for the reset "
+        "observations of episodes; too small stops the run with a clear error)",
+        minimum=0.0,
+    )
 
 
 @dataclass(frozen=True)

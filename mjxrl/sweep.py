@@ -125,8 +125,13 @@ def _get(cfg: Config, key: str) -> Any:
 
 def transition_bytes(cfg: Config, obs_size: int, action_size: int) -> int:
     """Device bytes of one stored transition (obs, action, reward, next_obs, discount: float32) plus
-    the sampler's per-row arrays (PER: priority and sum-tree leaves)."""
-    row = 4 * (2 * obs_size + action_size + 2)
+    the sampler's per-row arrays (PER: priority and sum-tree leaves). With a shared observation ring
+    (``buffer.next_obs = "shared"``) a row holds two int32 indices and the ring
+    ``1 + obs_ring_extra`` observations per row."""
+    if cfg.buffer.next_obs == "shared":
+        row = 4 * (2 + action_size + 2) + int(math.ceil(4 * obs_size * (1 + cfg.buffer.obs_ring_extra)))
+    else:
+        row = 4 * (2 * obs_size + action_size + 2)
     if cfg.buffer.sampler == "per":
         row += 4 * 3  # priority + ~2 sum-tree nodes per leaf
     return row

@@ -51,7 +51,9 @@ def build(cfg: Config) -> Components:
     train_env = TrainingEnv(env, episode_length)
     space = algos.ActionSpace.from_env(env)
     algo = algos.make(cfg.algo, space)
-    buf = buffer.make(cfg.buffer.capacity, cfg.buffer.sampler, cfg.buffer.batch_size, cfg.buffer)
+    buf = buffer.make(
+        cfg.buffer.capacity, cfg.buffer.sampler, cfg.buffer.batch_size, cfg.buffer, cfg.env.num_envs
+    )
     return Components(env, train_env, algo, buf, space, cfg)
 
 
@@ -72,7 +74,9 @@ def with_hparams(c: Components, hparams: dict[str, jax.Array] | None) -> Compone
         cfg, **{sec: dataclasses.replace(getattr(cfg, sec), **vals) for sec, vals in sections.items()}
     )
     algo = algos.make(cfg.algo, c.space)
-    buf = buffer.make(cfg.buffer.capacity, cfg.buffer.sampler, cfg.buffer.batch_size, cfg.buffer)
+    buf = buffer.make(
+        cfg.buffer.capacity, cfg.buffer.sampler, cfg.buffer.batch_size, cfg.buffer, cfg.env.num_envs
+    )
     return c._replace(algo=algo, buffer=buf, cfg=cfg)
 
 
@@ -215,6 +219,11 @@ def summarize(out: dict[str, jax.Array], state: TrainState, actor_keys: frozense
         reward_mean=jnp.mean(out["reward_mean"]),
         buffer_size=state.buffer.size.astype(jnp.float32),
         learner_finite=all_finite(state.learner).astype(jnp.float32),
+        **(
+            {"obs_ring_overflow": buffer.overflowed(state.buffer).astype(jnp.float32)}
+            if state.buffer.obs_ring is not None
+            else {}
+        ),
         **{k: jnp.mean(v) for k, v in out.items() if k.startswith("env/")},
     )
     return row
@@ -226,8 +235,16 @@ def all_finite(tree: Any) -> jax.Array:
     return jnp.all(jnp.stack(flags)) if flags else jnp.asarray(True)
 
 
-class NonFiniteError(RuntimeError):
+class UnsafeStateError(RuntimeError):
+    """A chunk left a state that must not be continued; the run stopped before saving that state."""
+
+
+class NonFiniteError(UnsafeStateError):
     """The learner of some seed became NaN/Inf; the run stopped before saving that state."""
+
+
+class ObsRingOverflowError(UnsafeStateError):
+    """A shared observation ring overwrote observations that replay rows still read."""
 
 
 _COLLECTION_KEYS = {
@@ -458,6 +475,17 @@ def run(
             if on_chunk:
                 on_chunk(env_steps, row, t.log_interval * prog.num_entries / max(elapsed, 1e-9))
             raise NonFiniteError(_nonfinite_message(cfg, row, bad, env_steps, prog))
+        over = np.flatnonzero(np.asarray(row.get("obs_ring_overflow", 0.0)).reshape(-1) > 0)
+        if over.size:
+            if on_chunk:
+                on_chunk(env_steps, row, t.log_interval * prog.num_entries / max(elapsed, 1e-9))
+            names = ", ".join(entry_names(cfg, prog)[int(i)] for i in over)
+            raise ObsRingOverflowError(
+                f"the shared observation ring of {names} overflowed in the chunk ending at {env_steps:,} env "
+                f"steps: its episodes averaged fewer than 1 / buffer.obs_ring_extra = "
+                f"{1 / max(cfg.buffer.obs_ring_extra, 1e-12):.3g} steps over the buffer; the run stopped "
+                "and that state was not saved. Raise buffer.obs_ring_extra or use buffer.next_obs=stored."
+            )
         if (i + 1) % eval_every == 0:
             keys = np.stack([eval_key(cfg, int(s), (i + 1) // eval_every) for s in prog.entry_seeds])
             result = to_host(prog.evaluate(state.learner, keys))

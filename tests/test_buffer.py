@@ -259,3 +259,89 @@ def test_make_rejects_bad_arguments():
         buffer.make(0)
     with pytest.raises(ValueError, match="uniform"):
         buffer.make(10, "bogus")
+
+
+def _env_stream(steps, n, obs_dim, episode_len, seed=0):
+    """Adds as the training loop makes them: env e's obs continues its previous next_obs unless an
+    episode started (mean length ``episode_len``) or its previous row was dropped (10% invalid)."""
+    rng = np.random.default_rng(seed)
+    cur = rng.normal(size=(n, obs_dim)).astype(np.float32)
+    for t in range(steps):
+        nxt = rng.normal(size=(n, obs_dim)).astype(np.float32)
+        valid = rng.random(n) > 0.1
+        rows = Transition(
+            cur, np.full((n, 2), t, np.float32), np.arange(n, dtype=np.float32), nxt, np.ones(n)
+        )
+        yield rows, valid
+        done = (rng.random(n) < 1 / episode_len) | ~valid
+        cur = np.where(done[:, None], rng.normal(size=(n, obs_dim)).astype(np.float32), nxt)
+
+
+def _stored_and_shared(sampler, capacity, n, extra):
+    out = []
+    for params in (None, {"next_obs": "shared", "obs_ring_extra": extra}):
+        buf = buffer.make(capacity, sampler, 16, params, envs_per_add=n)
+        out.append(buf._replace(add=jax.jit(buf.add), sample=jax.jit(buf.sample)))
+    return out
+
+
+def _same(a, b) -> bool:
+    return all(
+        np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b))
+    )
+
+
+@pytest.mark.parametrize("sampler", buffer.SAMPLERS)
+def test_shared_next_obs_gives_the_stored_rows_and_samples(sampler):
+    """One observation ring instead of obs + next_obs per row: the same transitions (after wrapping,
+    with episode starts and dropped rows) and the same mini-batches, for every sampler."""
+    n, capacity = 3, 40
+    stored, shared = _stored_and_shared(sampler, capacity, n, extra=0.5)
+    example = Transition(jnp.zeros(4), jnp.zeros(2), jnp.zeros(()), jnp.zeros(4), jnp.zeros(()))
+    a, b = stored.init(example), shared.init(example)
+    for rows, valid in _env_stream(60, n, 4, episode_len=5):
+        a, b = stored.add(a, rows, valid), shared.add(b, rows, valid)
+        filled = jnp.arange(int(a.size))
+        assert _same(buffer.transitions(a, filled), buffer.transitions(b, filled))
+    assert int(a.size) == capacity and not bool(buffer.overflowed(b))
+    for step in range(3):
+        key = jax.random.PRNGKey(step)
+        assert _same(stored.sample(a, key, step), shared.sample(b, key, step))
+    # The point of it: fewer observation rows than two per transition.
+    assert b.obs_ring["rows"].shape[0] < 2 * capacity and b.data.obs.dtype == jnp.int32
+
+
+def test_shared_next_obs_overflow_is_flagged_before_any_wrong_read():
+    """Episodes too short for the ring's spare rows: the flag turns on no later than the first row
+    that reads an overwritten observation; long enough episodes never raise it."""
+    n, capacity = 3, 40
+    example = Transition(jnp.zeros(4), jnp.zeros(2), jnp.zeros(()), jnp.zeros(4), jnp.zeros(()))
+    flagged = []
+    for episode_len, extra in ((1, 0.0), (2, 0.2), (5, 0.0), (5, 0.5), (50, 0.3)):
+        stored, shared = _stored_and_shared("uniform", capacity, n, extra)
+        a, b = stored.init(example), shared.init(example)
+        first_wrong = first_flag = None
+        for t, (rows, valid) in enumerate(_env_stream(80, n, 4, episode_len)):
+            a, b = stored.add(a, rows, valid), shared.add(b, rows, valid)
+            filled = jnp.arange(int(a.size))
+            if first_wrong is None and not _same(
+                buffer.transitions(a, filled), buffer.transitions(b, filled)
+            ):
+                first_wrong = t
+            if first_flag is None and bool(buffer.overflowed(b)):
+                first_flag = t
+        assert first_wrong is None or (first_flag is not None and first_flag <= first_wrong), (
+            episode_len,
+            extra,
+        )
+        flagged.append(first_flag is not None)
+    assert flagged == [True, True, True, False, False]
+
+
+def test_shared_next_obs_needs_one_row_per_env():
+    buf = buffer.make(10, "uniform", 4, {"next_obs": "shared"}, envs_per_add=2)
+    state = buf.init(_example())
+    with pytest.raises(ValueError, match="got 3 rows; this buffer was made for 2 envs"):
+        buf.add(state, _rows([1, 2, 3]))
+    with pytest.raises(ValueError, match="next_obs='both'; valid: stored, shared"):
+        buffer.make(10, "uniform", 4, {"next_obs": "both"})

@@ -148,3 +148,33 @@ def test_build_applies_matmul_precision():
         assert jax.config.jax_default_matmul_precision == "tensorfloat32"
     finally:
         jax.config.update("jax_default_matmul_precision", old)
+
+
+def test_shared_next_obs_trains_exactly_as_stored_rows():
+    """``buffer.next_obs=shared`` (one observation ring) reproduces a stored-rows run bit for bit
+    after the ring wrapped, in less buffer memory; a ring without spare rows stops the run."""
+    sets = ["train.num_seeds=2", "env.num_envs=2", "train.num_env_steps=3000", "train.log_interval=500"]
+    sets += ["train.eval_interval=1500", "buffer.capacity=1000", "algo.hidden_sizes=[32,32]"]
+    runs = {}
+    for how in ("stored", "shared"):
+        cfg = config.resolve("point", "sac", sets=[*sets, f"buffer.next_obs={how}"])
+        rows = []
+        state, evals = train.run(cfg, on_chunk=lambda steps, row, sps, rows=rows: rows.append(row))
+        runs[how] = (state, evals, rows)
+    (s1, e1, r1), (s2, e2, r2) = runs["stored"], runs["shared"]
+    for a, b in zip(e1, e2):
+        np.testing.assert_array_equal(a["returns"], b["returns"])
+    for x, y in zip(jax.tree.leaves(s1.learner), jax.tree.leaves(s2.learner)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    np.testing.assert_array_equal(r1[-1]["critic_loss"], r2[-1]["critic_loss"])
+    assert np.all(r2[-1]["obs_ring_overflow"] == 0) and "obs_ring_overflow" not in r1[-1]
+
+    def nbytes(buf):
+        return sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(buf))
+
+    assert nbytes(s2.buffer) < nbytes(s1.buffer)
+    cfg = config.resolve("point", "sac", sets=[*sets, "buffer.next_obs=shared", "buffer.obs_ring_extra=0"])
+    with pytest.raises(
+        train.ObsRingOverflowError, match="shared observation ring of seed 0, seed 1 overflowed"
+    ):
+        train.run(cfg)

@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import algos, train
+from .. import algos, buffer, train
 from ..config import Config, ConfigError, resolve, to_dict, to_json
 from ..distributed import to_host
 from ..envs import TrainingEnv
@@ -259,7 +259,8 @@ def replay_of_seed(state: Any, seed_index: int) -> Transition:
     pos = int(np.asarray(state.buffer.pos)[seed_index])
     if pos != size % state.buffer.data.reward.shape[1]:
         raise GenerationError("the replay ring wrapped around: raise buffer.capacity to the step count")
-    return jax.tree.map(lambda x: np.asarray(x[seed_index, :size]), state.buffer.data)
+    one = jax.tree.map(lambda x: x[seed_index], state.buffer)
+    return jax.tree.map(np.asarray, buffer.transitions(one, np.arange(size)))
 
 
 def training_datasets(
