@@ -277,3 +277,17 @@ def test_planner_estimates_each_program_with_its_own_shapes():
     small, large = (q["estimated_bytes"] for q in sweep.describe_plan(p)["programs"])
     assert large == 4 * small > 0
     assert p.bytes_per_entry * 2 == large
+
+
+def test_planner_estimate_follows_shared_next_obs():
+    """With ``buffer.next_obs=shared`` the estimate follows the smaller layout (ring + indices)."""
+    sizes = {}
+    for how in ("stored", "shared"):
+        sets = [*TINY, "buffer.capacity=5000", f"buffer.next_obs={how}"]
+        p = sweep.plan("point", "sac", {"algo.critic_lr": [1e-3]}, 2, sets=sets, budget_bytes=2**40)
+        prog = compile_program(p.programs[0].cfg, p.programs[0].hparams)
+        state = jax.eval_shape(prog.init, prog.keys())
+        measured = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state.buffer))
+        assert 0.8 <= p.bytes_per_entry * prog.num_entries / measured <= 1.25, (how, measured)
+        sizes[how] = measured
+    assert sizes["shared"] < sizes["stored"]
