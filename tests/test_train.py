@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxrl import config, train
+from mjxrl import checkpoint, config, train
 
 SETS = ["train.num_seeds=2", "train.num_env_steps=4000", "algo.hidden_sizes=[64,64]"]
 
@@ -150,18 +150,35 @@ def test_build_applies_matmul_precision():
         jax.config.update("jax_default_matmul_precision", old)
 
 
-def test_shared_next_obs_trains_exactly_as_stored_rows():
+def test_shared_next_obs_trains_exactly_as_stored_rows(tmp_path):
     """``buffer.next_obs=shared`` (one observation ring) reproduces a stored-rows run bit for bit
-    after the ring wrapped, in less buffer memory; a ring without spare rows stops the run."""
+    after the ring wrapped, in less buffer memory, and resumes from a checkpoint exactly; a ring
+    without spare rows stops the run."""
     sets = ["train.num_seeds=2", "env.num_envs=2", "train.num_env_steps=3000", "train.log_interval=500"]
     sets += ["train.eval_interval=1500", "buffer.capacity=1000", "algo.hidden_sizes=[32,32]"]
-    runs = {}
+    sets += ["train.checkpoint_interval=1500"]
+    runs, saved = {}, []
+
+    def on_checkpoint(state, chunks, steps):
+        if chunks == 3:
+            saved.append(checkpoint.save(str(tmp_path), state, cfg, chunks, steps))
+
     for how in ("stored", "shared"):
         cfg = config.resolve("point", "sac", sets=[*sets, f"buffer.next_obs={how}"])
-        rows = []
-        state, evals = train.run(cfg, on_chunk=lambda steps, row, sps, rows=rows: rows.append(row))
+        rows, prog = [], train.compile_program(cfg)
+        hook = on_checkpoint if how == "shared" else None
+        state, evals = train.run(
+            cfg,
+            program=prog,
+            on_chunk=lambda steps, row, sps, rows=rows: rows.append(row),
+            on_checkpoint=hook,
+        )
         runs[how] = (state, evals, rows)
     (s1, e1, r1), (s2, e2, r2) = runs["stored"], runs["shared"]
+    template = jax.eval_shape(prog.init, prog.keys())
+    resumed, _ = train.run(cfg, program=prog, start=(checkpoint.restore(saved[0], template), 3))
+    for x, y in zip(jax.tree.leaves(resumed), jax.tree.leaves(s2)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     for a, b in zip(e1, e2):
         np.testing.assert_array_equal(a["returns"], b["returns"])
     for x, y in zip(jax.tree.leaves(s1.learner), jax.tree.leaves(s2.learner)):
