@@ -160,7 +160,7 @@ def make(
     return buf
 
 
-def shared_obs(inner: Buffer, ring_capacity: int, num_envs: int) -> Buffer:
+def shared_obs(inner: Buffer, ring_capacity: int, num_envs: int, wrap: int | None = None) -> Buffer:
     """``inner`` with its observations kept once, in a ring that each row's obs and next_obs index.
 
     A row's ``obs`` and ``next_obs`` fields hold absolute write numbers into the ring (int32), and
@@ -170,13 +170,20 @@ def shared_obs(inner: Buffer, ring_capacity: int, num_envs: int) -> Buffer:
     about one ring row per transition plus one per episode: ``ring_capacity`` must exceed the
     buffer capacity by the episodes its rows span. If it does not, a row would read an overwritten
     observation; ``overflowed(state)`` turns true (it errs on the safe side by 4 x num_envs ring rows)
-    and the training loop stops the run with an error before that state is saved.
+    and the training loop stops the run with an error before that state is saved. Write numbers
+    count modulo ``wrap``, by default the multiple of ``ring_capacity`` nearest below 2^30, so they
+    never overflow int32.
     """
+    wrap = wrap or ring_capacity * (2**30 // ring_capacity)
+    if wrap == 0 or wrap % ring_capacity:
+        raise ValueError(
+            f"shared next_obs: wrap={wrap} must be a positive multiple of {ring_capacity} <= 2^30"
+        )
 
     def init(example: Any) -> BufferState:
         ring = {
             "rows": jnp.zeros((ring_capacity, *jnp.shape(example.obs)), jnp.asarray(example.obs).dtype),
-            "count": jnp.zeros((), jnp.int32),  # ring rows ever written
+            "count": jnp.zeros((), jnp.int32),  # ring rows ever written, modulo wrap
             "last": jnp.full((num_envs,), -1, jnp.int32),  # each env's latest next_obs write, -1: none
             "overflow": jnp.zeros((), bool),
         }
@@ -195,18 +202,18 @@ def shared_obs(inner: Buffer, ring_capacity: int, num_envs: int) -> Buffer:
         # Per env: [its obs unless reused, its next_obs if the row is kept]; env order keeps indices rising.
         write = jnp.stack([~reuse & valid, valid], axis=1).reshape(-1)
         values = jnp.stack([batch.obs, batch.next_obs], axis=1).reshape(2 * n, *batch.obs.shape[1:])
-        number = ring["count"] + jnp.cumsum(write) - 1
+        number = (ring["count"] + jnp.cumsum(write) - 1) % wrap
         slots = jnp.where(write, number % ring_capacity, ring_capacity)
         rows = ring["rows"].at[slots].set(values.astype(ring["rows"].dtype), mode="drop")
         number = number.reshape(n, 2)
         obs_at = jnp.where(reuse, last, number[:, 0])
-        count = ring["count"] + jnp.sum(write, dtype=jnp.int32)
+        count = (ring["count"] + jnp.sum(write, dtype=jnp.int32)) % wrap
         state = inner.add(state, batch._replace(obs=obs_at, next_obs=number[:, 1]), valid)
         # Every kept row reads ring rows written at most one add before the oldest row's add: within
         # 4 n writes below the oldest row's obs.
         oldest = jnp.where(state.size >= inner.capacity, state.pos, 0)
         lowest = state.data.obs[oldest] - 4 * num_envs
-        overflow = ring["overflow"] | (count - ring_capacity > lowest)
+        overflow = ring["overflow"] | ((count - lowest) % wrap > ring_capacity)
         ring = {
             "rows": rows,
             "count": count,

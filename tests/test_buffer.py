@@ -338,6 +338,22 @@ def test_shared_next_obs_overflow_is_flagged_before_any_wrong_read():
     assert flagged == [True, True, True, False, False]
 
 
+def test_shared_next_obs_write_numbers_wrap_safely():
+    """Write numbers count modulo a multiple of the ring (2^30 in use; 3 rings here, passed 4 times
+    over): rows and mini-batches still equal stored rows, and no false overflow appears."""
+    n, capacity, ring = 3, 40, 40 + 20 + 12
+    stored = buffer.make(capacity, "uniform", 16, None, envs_per_add=n)
+    shared = buffer.shared_obs(buffer.make(capacity, "uniform", 16, None), ring, n, wrap=3 * ring)
+    example = Transition(jnp.zeros(4), jnp.zeros(2), jnp.zeros(()), jnp.zeros(4), jnp.zeros(()))
+    a, b = stored.init(example), shared.init(example)
+    add_a, add_b = jax.jit(stored.add), jax.jit(shared.add)
+    for rows, valid in _env_stream(300, n, 4, episode_len=20):
+        a, b = add_a(a, rows, valid), add_b(b, rows, valid)
+    assert int(b.obs_ring["count"]) < 3 * ring and not bool(buffer.overflowed(b))
+    assert _same(buffer.transitions(a, jnp.arange(capacity)), buffer.transitions(b, jnp.arange(capacity)))
+    assert _same(stored.sample(a, jax.random.PRNGKey(0)), shared.sample(b, jax.random.PRNGKey(0)))
+
+
 def test_shared_next_obs_needs_one_row_per_env():
     buf = buffer.make(10, "uniform", 4, {"next_obs": "shared"}, envs_per_add=2)
     state = buf.init(_example())
