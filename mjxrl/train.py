@@ -51,10 +51,13 @@ def build(cfg: Config) -> Components:
     train_env = TrainingEnv(env, episode_length)
     space = algos.ActionSpace.from_env(env)
     algo = algos.make(cfg.algo, space)
-    buf = buffer.make(
-        cfg.buffer.capacity, cfg.buffer.sampler, cfg.buffer.batch_size, cfg.buffer, cfg.env.num_envs
-    )
-    return Components(env, train_env, algo, buf, space, cfg)
+    return Components(env, train_env, algo, make_buffer(cfg), space, cfg)
+
+
+def make_buffer(cfg: Config) -> buffer.Buffer:
+    """The replay buffer ``cfg.buffer`` describes, for ``cfg.env.num_envs`` envs per seed."""
+    b = cfg.buffer
+    return buffer.make(b.capacity, b.sampler, b.batch_size, b, cfg.env.num_envs)
 
 
 def with_hparams(c: Components, hparams: dict[str, jax.Array] | None) -> Components:
@@ -74,10 +77,7 @@ def with_hparams(c: Components, hparams: dict[str, jax.Array] | None) -> Compone
         cfg, **{sec: dataclasses.replace(getattr(cfg, sec), **vals) for sec, vals in sections.items()}
     )
     algo = algos.make(cfg.algo, c.space)
-    buf = buffer.make(
-        cfg.buffer.capacity, cfg.buffer.sampler, cfg.buffer.batch_size, cfg.buffer, cfg.env.num_envs
-    )
-    return c._replace(algo=algo, buffer=buf, cfg=cfg)
+    return c._replace(algo=algo, buffer=make_buffer(cfg), cfg=cfg)
 
 
 def seed_keys(cfg: Config) -> jax.Array:
@@ -470,22 +470,11 @@ def run(
         row = to_host(row)
         elapsed = time.perf_counter() - start_time
         env_steps = (i + 1) * t.log_interval
-        bad = np.flatnonzero(np.asarray(row["learner_finite"]) == 0)
-        if bad.size:
+        error = _unsafe_state(cfg, row, env_steps, prog)
+        if error is not None:  # log the chunk that went wrong, then stop before its state is saved
             if on_chunk:
                 on_chunk(env_steps, row, t.log_interval * prog.num_entries / max(elapsed, 1e-9))
-            raise NonFiniteError(_nonfinite_message(cfg, row, bad, env_steps, prog))
-        over = np.flatnonzero(np.asarray(row.get("obs_ring_overflow", 0.0)).reshape(-1) > 0)
-        if over.size:
-            if on_chunk:
-                on_chunk(env_steps, row, t.log_interval * prog.num_entries / max(elapsed, 1e-9))
-            names = ", ".join(entry_names(cfg, prog)[int(i)] for i in over)
-            raise ObsRingOverflowError(
-                f"the shared observation ring of {names} overflowed in the chunk ending at {env_steps:,} env "
-                f"steps: its episodes averaged fewer than 1 / buffer.obs_ring_extra = "
-                f"{1 / max(cfg.buffer.obs_ring_extra, 1e-12):.3g} steps over the buffer; the run stopped "
-                "and that state was not saved. Raise buffer.obs_ring_extra or use buffer.next_obs=stored."
-            )
+            raise error
         if (i + 1) % eval_every == 0:
             keys = np.stack([eval_key(cfg, int(s), (i + 1) // eval_every) for s in prog.entry_seeds])
             result = to_host(prog.evaluate(state.learner, keys))
@@ -511,6 +500,23 @@ def entry_names(cfg: Config, prog: Program) -> list[str]:
         swept = " ".join(f"{k}={float(v[e]):.4g}" for k, v in prog.hparams.items())
         names.append(f"{swept} seed {cfg.train.seed + int(s)}".strip())
     return names
+
+
+def _unsafe_state(cfg: Config, row: dict[str, np.ndarray], env_steps: int, prog: Program) -> Exception | None:
+    """The error that a chunk's summary ``row`` calls for (non-finite learner, overflowed ring), or None."""
+    bad = np.flatnonzero(np.asarray(row["learner_finite"]) == 0)
+    if bad.size:
+        return NonFiniteError(_nonfinite_message(cfg, row, bad, env_steps, prog))
+    over = np.flatnonzero(np.asarray(row.get("obs_ring_overflow", 0.0)).reshape(-1) > 0)
+    if over.size:
+        names = ", ".join(entry_names(cfg, prog)[int(e)] for e in over)
+        return ObsRingOverflowError(
+            f"the shared observation ring of {names} overflowed in the chunk ending at {env_steps:,} env "
+            f"steps: its episodes averaged fewer than 1 / buffer.obs_ring_extra = "
+            f"{1 / max(cfg.buffer.obs_ring_extra, 1e-12):.3g} steps over the buffer; the run stopped "
+            "and that state was not saved. Raise buffer.obs_ring_extra or use buffer.next_obs=stored."
+        )
+    return None
 
 
 def _nonfinite_message(
