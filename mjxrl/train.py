@@ -454,7 +454,8 @@ def run(
 
     ``should_stop()`` is asked after every chunk; when it says True the run checkpoints (if it has
     ``on_checkpoint``) and returns early. A chunk after which some seed's learner holds NaN/Inf raises
-    ``NonFiniteError`` after ``on_chunk`` has logged that chunk, and that state is never checkpointed.
+    ``NonFiniteError`` (a shared observation ring that overflowed, ``ObsRingOverflowError``) after
+    ``on_chunk`` has logged that chunk, and that state is never checkpointed.
     """
     if cfg.train.matmul_precision != "default":  # a given ``program`` was built elsewhere
         jax.config.update("jax_default_matmul_precision", cfg.train.matmul_precision)
@@ -512,9 +513,10 @@ def _unsafe_state(cfg: Config, row: dict[str, np.ndarray], env_steps: int, prog:
         names = ", ".join(entry_names(cfg, prog)[int(e)] for e in over)
         return ObsRingOverflowError(
             f"the shared observation ring of {names} overflowed in the chunk ending at {env_steps:,} env "
-            f"steps: its episodes averaged fewer than 1 / buffer.obs_ring_extra = "
-            f"{1 / max(cfg.buffer.obs_ring_extra, 1e-12):.3g} steps over the buffer; the run stopped "
-            "and that state was not saved. Raise buffer.obs_ring_extra or use buffer.next_obs=stored."
+            "steps: the buffer's rows span more episode starts (and dropped non-finite rows) than "
+            f"buffer.obs_ring_extra = {cfg.buffer.obs_ring_extra:g} of its capacity leaves room for; the "
+            "run stopped and that state was not saved. Raise buffer.obs_ring_extra or use "
+            "buffer.next_obs=stored."
         )
     return None
 
