@@ -37,6 +37,7 @@ import mujoco
 import numpy as np
 import pytest
 from mjxrl.envs import _dmc
+from mjxrl.envs.point import Point
 
 from mjxrl import envs
 
@@ -756,13 +757,48 @@ if __name__ == "__main__":
     _report(names, int(flags.get("steps", PARITY_STEPS)), int(flags.get("seed", 0)))
 
 
-def test_staged_reset_starts_are_the_tasks_own_resets():
-    """cheetah's settling reset is spread over the previous episode (envs/wrappers.py): every auto-reset
-    start equals the task's own ``reset`` of the key split off when the previous episode started, both
-    when the episode ends before the stages are done (the first, cut after 2 steps of 5 stages) and
-    when they finish in time (the second, 9 steps)."""
+class StagedPoint(Point):
+    """``point`` with a 5-stage reset in the staged-reset protocol of envs/_dmc.py (random position
+    and velocity, then zero-control physics steps that move it): the wrapper's staging logic, which
+    is task-independent, at the compile cost of ``point`` instead of cheetah's."""
+
+    reset_stages = 5
+
+    def begin_reset(self, rng):
+        q, v = jax.random.normal(rng, (2, 2))
+        return {"data": self.pipeline_init(q, v)}
+
+    def advance_reset(self, pending):
+        return {"data": self.pipeline_step(pending["data"], jnp.zeros(2))}
+
+    def finish_reset(self, pending):
+        data, zero = pending["data"], jnp.zeros(())
+        return self.make_state(data, self._obs(data), zero, zero, {"reward_dist": zero, "reward_ctrl": zero})
+
+    def reset(self, rng):
+        pending = self.begin_reset(rng)
+        pending = jax.lax.fori_loop(0, self.reset_stages, lambda _, p: self.advance_reset(p), pending)
+        return self.finish_reset(pending)
+
+
+def _staged_point():
+    return StagedPoint()
+
+
+def _staged_cheetah():
     env = envs.make("cheetah-run", settle_steps=6)
-    assert env.reset_stages == 5
+    assert env.reset_stages == 5  # the first of the 6 settling steps is taken by initial_data
+    return env
+
+
+@pytest.mark.parametrize("make", [_staged_point, pytest.param(_staged_cheetah, marks=pytest.mark.slow)])
+def test_staged_reset_starts_are_the_tasks_own_resets(make):
+    """A staged reset (cheetah's settling, envs/wrappers.py) is spread over the previous episode:
+    every auto-reset start equals the task's own ``reset`` of the key split off when the previous
+    episode started, both when the episode ends before the stages are done (the first, cut after 2
+    steps of 5 stages) and when they finish in time (the second, 9 steps). The default run checks the
+    wrapper on a cheap 5-stage task; ``-m slow`` on cheetah-run itself."""
+    env = make()
     wrapped = envs.TrainingEnv(env, episode_length=9)
     assert wrapped.reset_stages == 5
     assert envs.TrainingEnv(env, episode_length=9, staged_reset=False).reset_stages == 0

@@ -80,12 +80,28 @@ class Compiled:
         return getattr(self.env, name)
 
 
-#: Every (env, physics) this module compiles, slowest first (seconds of CPU compile, measured).
+#: Every (env, physics) the default run compiles, slowest first (seconds of CPU compile, measured).
+#: walker2d and halfcheetah (planar like hopper, sharing its code paths) and ant's own physics are
+#: compiled only by ``-m slow``, which checks them the same way (and every env in float64).
 COMPILE_COST = {"humanoid": 50, "hopper": 28, "ant": 25, "walker2d": 25, "halfcheetah": 13, "point": 3}
-NEEDED = sorted(
-    [(name, None) for name in LOCAL_ENVS] + [(name, p) for name, p in PARITY_PHYSICS.items()],
-    key=lambda item: -COMPILE_COST.get(item[0], 30),
-)
+CI_ENVS = ("hopper", "ant", "humanoid", "point")
+#: The physics each env is compiled with in the default run (ant: its parity physics only).
+CI_PHYSICS = {name: PARITY_PHYSICS.get(name) for name in CI_ENVS}
+NEEDED = sorted(CI_PHYSICS.items(), key=lambda item: -COMPILE_COST[item[0]])
+
+
+def _ci(names):
+    """``names`` as test parameters, those the default run does not compile marked ``slow``."""
+    return [n if n in CI_ENVS else pytest.param(n, marks=pytest.mark.slow) for n in names]
+
+
+#: (env, physics) of the reset/step check: the default run's set, and under ``-m slow`` every env
+#: whose registered physics the default run does not compile.
+RESET_STEP = [pytest.param(n, p, id=n) for n, p in CI_PHYSICS.items()] + [
+    pytest.param(n, None, id=f"{n}-registered", marks=pytest.mark.slow)
+    for n in LOCAL_ENVS
+    if CI_PHYSICS.get(n, "absent") is not None
+]
 
 
 def _physics_key(physics: dict | None) -> str:
@@ -102,14 +118,22 @@ def _build(item) -> Compiled:
 
 @pytest.fixture(scope="module")
 def compiled():
-    """``compiled(name, physics=None)`` -> ``Compiled``, all built once per module.
+    """``compiled(name, physics=None)`` -> ``Compiled``, built once per module: the default run's set
+    up front, anything else (``-m slow``) on first use.
 
     XLA's CPU compile is single-threaded and releases the GIL, so compiling the envs on a thread
-    per core divides this module's dominant cost (~3 CPU minutes) by the number of cores.
+    per core divides this module's dominant cost by the number of cores.
     """
     with ThreadPoolExecutor(max_workers=max(1, os.cpu_count() or 1)) as pool:
         built = dict(zip([(n, _physics_key(p)) for n, p in NEEDED], pool.map(_build, NEEDED)))
-    return lambda name, physics=None: built[(name, _physics_key(physics))]
+
+    def get(name, physics=None):
+        key = (name, _physics_key(physics))
+        if key not in built:
+            built[key] = _build((name, physics))
+        return built[key]
+
+    return get
 
 
 def c_env(name: str, physics: envs.Physics, **kwargs):
@@ -187,26 +211,26 @@ def test_every_registered_env_is_covered():
     assert not set(LOCAL_ENVS) & dmc
 
 
-def test_every_env_resets_and_steps_under_jit(compiled):
-    assert set(LOCAL_ENVS) <= set(envs.list_envs())
-    for name in LOCAL_ENVS:
-        env = compiled(name)
-        state = env.reset(jax.random.PRNGKey(1))
-        action = jnp.full((env.action_size,), 0.3, jnp.float32)
-        for _ in range(2):
-            state = env.step(state, action)
-        assert state.obs.dtype == jnp.float32 and state.obs.shape == (env.observation_size,), name
-        assert np.all(np.isfinite(state.obs)) and np.isfinite(state.reward), name
-        assert all(np.isfinite(v) for v in state.metrics.values()), name
-        assert state.done in (0.0, 1.0)
-        if name in GYM_IDS:
-            reference = gymnasium.make(GYM_IDS[name])
-            assert state.obs.shape == reference.observation_space.shape, name
-            assert (env.action_size,) == reference.action_space.shape, name
-            np.testing.assert_array_equal(env.action_low, reference.action_space.low)
-            np.testing.assert_array_equal(env.action_high, reference.action_space.high)
-            assert env.dt == pytest.approx(reference.unwrapped.dt), name
-            assert env.episode_length == reference.spec.max_episode_steps, name
+@pytest.mark.parametrize("name, physics", RESET_STEP)
+def test_every_env_resets_and_steps_under_jit(compiled, name, physics):
+    assert name in envs.list_envs()
+    env = compiled(name, physics)
+    state = env.reset(jax.random.PRNGKey(1))
+    action = jnp.full((env.action_size,), 0.3, jnp.float32)
+    for _ in range(2):
+        state = env.step(state, action)
+    assert state.obs.dtype == jnp.float32 and state.obs.shape == (env.observation_size,), name
+    assert np.all(np.isfinite(state.obs)) and np.isfinite(state.reward), name
+    assert all(np.isfinite(v) for v in state.metrics.values()), name
+    assert state.done in (0.0, 1.0)
+    if name in GYM_IDS:
+        reference = gymnasium.make(GYM_IDS[name])
+        assert state.obs.shape == reference.observation_space.shape, name
+        assert (env.action_size,) == reference.action_space.shape, name
+        np.testing.assert_array_equal(env.action_low, reference.action_space.low)
+        np.testing.assert_array_equal(env.action_high, reference.action_space.high)
+        assert env.dt == pytest.approx(reference.unwrapped.dt), name
+        assert env.episode_length == reference.spec.max_episode_steps, name
 
 
 @pytest.mark.parametrize(
@@ -281,7 +305,7 @@ def test_reset_noise_distribution_matches_gymnasium(name):
     assert np.std(c_qvel) == pytest.approx(expected_std, rel=0.1)
 
 
-@pytest.mark.parametrize("name", list(GYM_IDS))
+@pytest.mark.parametrize("name", _ci(GYM_IDS))
 def test_parity_with_gymnasium_float32(compiled, name):
     env = compiled(name, PARITY_PHYSICS.get(name))
     result = run_parity(env, name, PARITY_STEPS)

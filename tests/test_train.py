@@ -154,13 +154,14 @@ def test_shared_next_obs_trains_exactly_as_stored_rows(tmp_path):
     """``buffer.next_obs=shared`` (one observation ring) reproduces a stored-rows run bit for bit
     after the ring wrapped, in less buffer memory, and resumes from a checkpoint exactly; a ring
     without spare rows stops the run."""
-    sets = ["train.num_seeds=2", "env.num_envs=2", "train.num_env_steps=3000", "train.log_interval=500"]
-    sets += ["train.eval_interval=1500", "buffer.capacity=1000", "algo.hidden_sizes=[32,32]"]
-    sets += ["train.checkpoint_interval=1500"]
+    sets = ["train.num_seeds=2", "env.num_envs=2", "train.num_env_steps=800", "train.log_interval=100"]
+    sets += ["train.eval_interval=400", "buffer.capacity=200", "algo.hidden_sizes=[32,32]"]
+    sets += ["train.checkpoint_interval=400", "algo.warmup_steps=100", "algo.update_after=100"]
+    sets += ["buffer.batch_size=32"]  # rows written per seed: 800 = 3.4 rings of 200 x 1.125 + 8
     runs, saved = {}, []
 
     def on_checkpoint(state, chunks, steps):
-        if chunks == 3:
+        if chunks == 4:
             saved.append(checkpoint.save(str(tmp_path), state, cfg, chunks, steps))
 
     for how in ("stored", "shared"):
@@ -176,7 +177,7 @@ def test_shared_next_obs_trains_exactly_as_stored_rows(tmp_path):
         runs[how] = (state, evals, rows)
     (s1, e1, r1), (s2, e2, r2) = runs["stored"], runs["shared"]
     template = jax.eval_shape(prog.init, prog.keys())
-    resumed, _ = train.run(cfg, program=prog, start=(checkpoint.restore(saved[0], template), 3))
+    resumed, _ = train.run(cfg, program=prog, start=(checkpoint.restore(saved[0], template), 4))
     for x, y in zip(jax.tree.leaves(resumed), jax.tree.leaves(s2)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     for a, b in zip(e1, e2):
