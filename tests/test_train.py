@@ -151,9 +151,9 @@ def test_build_applies_matmul_precision():
 
 
 def test_shared_next_obs_trains_exactly_as_stored_rows(tmp_path):
-    """``buffer.next_obs=shared`` (one observation ring) reproduces a stored-rows run bit for bit
-    after the ring wrapped, in less buffer memory, and resumes from a checkpoint exactly; a ring
-    without spare rows stops the run."""
+    """``buffer.next_obs=shared`` (one observation ring) reproduces a stored-rows run (to float
+    rounding) after the ring wrapped, in less buffer memory, and resumes from a checkpoint bit for bit;
+    a ring without spare rows stops the run."""
     sets = ["train.num_seeds=2", "env.num_envs=2", "train.num_env_steps=800", "train.log_interval=100"]
     sets += ["train.eval_interval=400", "buffer.capacity=200", "algo.hidden_sizes=[32,32]"]
     sets += ["train.checkpoint_interval=400", "algo.warmup_steps=100", "algo.update_after=100"]
@@ -180,11 +180,16 @@ def test_shared_next_obs_trains_exactly_as_stored_rows(tmp_path):
     resumed, _ = train.run(cfg, program=prog, start=(checkpoint.restore(saved[0], template), 4))
     for x, y in zip(jax.tree.leaves(resumed), jax.tree.leaves(s2)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # The two runs are separate programs: XLA may order float operations differently (it does with
+    # tests/conftest.py's compiler flags), so they agree to float rounding, not always bit for bit. A
+    # wrong observation in a sample shows up as an O(1) relative error in the critic loss.
+    close = dict(rtol=1e-5, atol=1e-6)
     for a, b in zip(e1, e2):
-        np.testing.assert_array_equal(a["returns"], b["returns"])
+        np.testing.assert_allclose(a["returns"], b["returns"], **close)
     for x, y in zip(jax.tree.leaves(s1.learner), jax.tree.leaves(s2.learner)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    np.testing.assert_array_equal(r1[-1]["critic_loss"], r2[-1]["critic_loss"])
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), **close)
+    for a, b in zip(r1, r2):
+        np.testing.assert_allclose(a["critic_loss"], b["critic_loss"], **close)
     assert np.all(r2[-1]["obs_ring_overflow"] == 0) and "obs_ring_overflow" not in r1[-1]
 
     def nbytes(buf):
