@@ -18,7 +18,7 @@ SETS = ["algo.hidden_sizes=[16,16]", "train.eval_episodes=2", "train.num_env_ste
 def main() -> None:
     assert len(jax.devices()) == 4, jax.devices()
     res = {}
-    progs, finals, saved = {}, {}, {}
+    progs, finals, saved, at_save = {}, {}, {}, {}
     tmp = tempfile.mkdtemp()
     for d in (1, 4):
         cfg = resolve("point", "sac", sets=[*SETS, f"train.devices={d}", "train.checkpoint_interval=500"])
@@ -27,6 +27,7 @@ def main() -> None:
         def on_checkpoint(state, chunk, env_steps, d=d, cfg=cfg):
             if chunk == 1:
                 saved[d] = checkpoint.save(f"{tmp}/dev{d}", state, cfg, chunk, env_steps)
+                at_save[d] = [np.asarray(x) for x in jax.tree.leaves(state)]
 
         state, evals = run(cfg, program=progs[d][1], on_checkpoint=on_checkpoint)
         finals[d] = np.asarray(evals[-1]["returns"])
@@ -38,6 +39,8 @@ def main() -> None:
         cfg, prog = progs[d]
         template = jax.eval_shape(prog.init, prog.keys())
         restored = checkpoint.restore(saved[4], template)
+        leaves = zip(jax.tree.leaves(restored), at_save[4])
+        res[f"restore_into_{d}_exact"] = all(np.array_equal(np.asarray(x), y) for x, y in leaves)
         _, evals = run(cfg, program=prog, start=(restored, 1))
         res[f"resume_into_{d}_diff"] = float(np.abs(np.asarray(evals[-1]["returns"]) - finals[4]).max())
     res["auto_mesh_6"] = entry_mesh(6, 0).devices.size  # 4 does not divide 6: 3 devices
