@@ -9,8 +9,8 @@ import time
 
 from mjxrl.cli import main
 
-ARGS = ["--env", "point", "--algo", "sop", "--steps", "4000", "--seeds", "2"]
-ARGS += ["--set", "train.checkpoint_interval=1000", "--set", "algo.hidden_sizes=[16,16]", "--quiet"]
+ARGS = ["--env", "point", "--algo", "sop", "--steps", "2000", "--seeds", "2"]
+ARGS += ["--set", "train.checkpoint_interval=500", "--set", "algo.hidden_sizes=[16,16]", "--quiet"]
 TIMING = {"wall_time_s", "env_steps_per_s"}
 
 
@@ -33,7 +33,7 @@ def test_sigkill_then_resume_matches_uninterrupted_run(tmp_path):
 
     cmd, env = _cli("train", *ARGS, "--out", str(killed))
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    target = killed / "checkpoints" / "step_000000002000" / "meta.json"
+    target = killed / "checkpoints" / "step_000000001000" / "meta.json"
     deadline = time.time() + 300
     while not target.exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
