@@ -100,7 +100,7 @@ def _ci(names):
 RESET_STEP = [pytest.param(n, p, id=n) for n, p in CI_PHYSICS.items()] + [
     pytest.param(n, None, id=f"{n}-registered", marks=pytest.mark.slow)
     for n in LOCAL_ENVS
-    if CI_PHYSICS.get(n, "absent") is not None
+    if n not in CI_PHYSICS or CI_PHYSICS[n] is not None
 ]
 
 
