@@ -775,14 +775,7 @@ class StagedPoint(Point):
         data, zero = pending["data"], jnp.zeros(())
         return self.make_state(data, self._obs(data), zero, zero, {"reward_dist": zero, "reward_ctrl": zero})
 
-    def reset(self, rng):
-        pending = self.begin_reset(rng)
-        pending = jax.lax.fori_loop(0, self.reset_stages, lambda _, p: self.advance_reset(p), pending)
-        return self.finish_reset(pending)
-
-
-def _staged_point():
-    return StagedPoint()
+    reset = _dmc.DmcTask.reset  # the staged protocol's own composition of the three parts
 
 
 def _staged_cheetah():
@@ -791,7 +784,7 @@ def _staged_cheetah():
     return env
 
 
-@pytest.mark.parametrize("make", [_staged_point, pytest.param(_staged_cheetah, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("make", [StagedPoint, pytest.param(_staged_cheetah, marks=pytest.mark.slow)])
 def test_staged_reset_starts_are_the_tasks_own_resets(make):
     """A staged reset (cheetah's settling, envs/wrappers.py) is spread over the previous episode:
     every auto-reset start equals the task's own ``reset`` of the key split off when the previous
