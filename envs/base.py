@@ -111,6 +111,22 @@ def apply_physics(model: mujoco.MjModel, physics: Physics) -> mujoco.MjModel:
     return model
 
 
+def _traced_once(method):
+    """``method`` run through a per-object ``jax.jit`` (see ``MjxEnv.__init_subclass__``)."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args):
+        # Keyed by the object too: a shallow copy shares ``__dict__`` entries but not ``self``.
+        jitted = self.__dict__.setdefault("_jitted", {})
+        fn = jitted.get((method, id(self)))
+        if fn is None:
+            fn = jitted[(method, id(self))] = jax.jit(functools.partial(method, self))
+        return fn(*args)
+
+    wrapper._traced_once = True
+    return wrapper
+
+
 class MjxEnv(BraxEnv):
     """Base of the MJX tasks: loads an MJCF, applies ``Physics``, steps ``frame_skip`` times.
 
@@ -123,12 +139,23 @@ class MjxEnv(BraxEnv):
     episode_length: ClassVar[int] = 1000
 
     def __init_subclass__(cls, **kwargs):
-        """Make every task's ``step`` carry metrics that outer wrappers added (brax's EvalWrapper adds
-        ``reward`` at reset), so brax's trainers can scan over our envs; our own keys win."""
+        """Wrap every task's own ``reset`` and ``step``.
+
+        - Each runs through a ``jax.jit`` of this env object, so a program that resets or steps the
+          task in several places (the training chunk's auto-reset, init, the evaluation program)
+          traces MJX from Python once per argument signature and reuses the jaxpr; batching and
+          lowering that nested call are cached too. This changes tracing only (XLA inlines the call).
+        - ``step`` carries metrics that outer wrappers added (brax's EvalWrapper adds ``reward`` at
+          reset), so brax's trainers can scan over our envs; our own keys win.
+        """
         super().__init_subclass__(**kwargs)
+        own_reset = cls.__dict__.get("reset")
+        if own_reset is not None and not getattr(own_reset, "_traced_once", False):
+            cls.reset = _traced_once(own_reset)
         inner = cls.__dict__.get("step")
         if inner is None or getattr(inner, "_carries_metrics", False):
             return
+        inner = _traced_once(inner)
 
         @functools.wraps(inner)
         def step(self, state: State, action: jax.Array) -> State:

@@ -136,6 +136,10 @@ def make_chunk(c: Components) -> Callable[[TrainState, jax.Array], tuple[TrainSt
         sums = jax.tree.map(jnp.sum, metrics)
         return learner, bstate, {**sums, "critic_steps": jnp.asarray(updates_per_step, jnp.float32)}
 
+    # One trace of ``updates`` serves both the shapes of the no-update branch's zero metrics and
+    # that branch itself (a nested jit caches the jaxpr; XLA inlines the call).
+    updates = jax.jit(updates)
+
     def metric_shapes(learner, bstate):
         return jax.eval_shape(updates, learner, bstate, jax.random.PRNGKey(0), jnp.zeros((), jnp.int32))[2]
 
