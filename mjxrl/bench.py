@@ -59,12 +59,22 @@ def train_rate(cfg: Config, num_chunks: int) -> dict[str, float]:
     """
     prog = compile_program(cfg)
     state = _block(prog.init(seed_keys(cfg)))
-    t0 = time.perf_counter()
-    state, row = _block(prog.chunk(state, jnp.asarray(0, jnp.int32)))
-    compile_s = time.perf_counter() - t0
+    # The first chunk in its stages (jax's AOT API): Python tracing (host CPU), lowering to
+    # StableHLO, the backend (XLA) compile, then its run. ``train_compile_s`` is their sum, the
+    # first chunk's wall-clock as before.
+    stages, t0 = {}, time.perf_counter()
+    traced = prog.chunk.trace(state, jnp.asarray(0, jnp.int32))
+    stages["train_trace_s"], t0 = time.perf_counter() - t0, time.perf_counter()
+    lowered = traced.lower()
+    stages["train_lower_s"], t0 = time.perf_counter() - t0, time.perf_counter()
+    chunk = lowered.compile()
+    stages["train_backend_compile_s"], t0 = time.perf_counter() - t0, time.perf_counter()
+    state, row = _block(chunk(state, jnp.asarray(0, jnp.int32)))
+    stages["train_first_chunk_run_s"] = time.perf_counter() - t0
+    compile_s = sum(stages.values())
     t0 = time.perf_counter()
     for i in range(1, num_chunks + 1):
-        state, row = prog.chunk(state, jnp.asarray(i, jnp.int32))
+        state, row = chunk(state, jnp.asarray(i, jnp.int32))
     _block(row)
     elapsed = time.perf_counter() - t0
     env_steps = num_chunks * cfg.train.log_interval * cfg.train.num_seeds
@@ -73,6 +83,7 @@ def train_rate(cfg: Config, num_chunks: int) -> dict[str, float]:
         "train_env_steps_per_s": env_steps / elapsed,
         "train_updates_per_s": updates / elapsed,
         "train_compile_s": compile_s,
+        **stages,
         "train_seconds": elapsed,
     }
 

@@ -126,6 +126,9 @@ def test_bench_prints_one_json_line(capsys):
     ):
         assert key in rec
     assert rec["train_env_steps_per_s"] > 0 and rec["raw_env_steps_per_s"] > 0
+    stages = ("train_trace_s", "train_lower_s", "train_backend_compile_s", "train_first_chunk_run_s")
+    assert min(rec[k] for k in stages) > 0
+    assert sum(rec[k] for k in stages) == pytest.approx(rec["train_compile_s"])
     parts = rec["ms_per_iteration"]
     assert set(parts) == {"physics_and_env", "sampling", "updates", "other"}
     assert min(parts["physics_and_env"], parts["sampling"], parts["updates"]) > 0
