@@ -222,6 +222,11 @@ class TrainConfig:
     matmul_precision: str = _f(
         "default", "jax matmul precision", choices=("default", "high", "highest", "bfloat16", "tensorfloat32")
     )
+    background_compile: bool = _f(
+        True,
+        "compile the evaluation program in a background thread while the first chunks compile and run "
+        "(false: at the first evaluation); results do not depend on it",
+    )
 
 
 @dataclass(frozen=True)

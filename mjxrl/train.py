@@ -8,6 +8,7 @@ The host only runs chunks, evaluates, logs and reports progress between them.
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -326,20 +327,59 @@ class Program:
     The vmapped axis has one entry per (sweep point, seed): ``entry_seeds[e]`` is entry e's seed
     offset (its seed is ``train.seed + entry_seeds[e]``), ``hparams`` its swept values ([E] arrays;
     empty for a plain run, whose entries are its ``train.num_seeds`` seeds).
-    ``init(keys)``, ``chunk(state, chunk_index)``, ``evaluate(learner, keys)``; ``place(state)``.
+    ``init(keys)``, ``chunk(state, chunk_index)``, ``evaluate(learner, keys)``; ``place(state)``;
+    ``compile_evaluate_in_background(learner)``.
     """
 
     components: Components
     init: Callable
     chunk: Callable
-    evaluate: Callable
+    evaluate_jit: Callable  # jit(vmap(per-entry evaluation)) of (learner, keys, hparams)
     entry_seeds: np.ndarray
     hparams: dict[str, np.ndarray]
     sharding: jax.sharding.NamedSharding | None = None  # of every state leaf; None = one device
+    hparams_device: dict[str, jax.Array] | None = None  # ``hparams`` placed for the programs
+    _evaluate_job: Any = dataclasses.field(default=None, repr=False)
 
     def place(self, state: Any) -> Any:
         """``state`` (e.g. restored from a checkpoint) laid out as this program's chunks expect."""
         return state if self.sharding is None else put(state, self.sharding)
+
+    def _place_keys(self, keys: Any) -> Any:
+        return keys if self.sharding is None else put(keys, self.sharding)
+
+    def evaluate(self, learner: Any, keys: Any) -> dict[str, jax.Array]:
+        """Evaluate every entry's deterministic policy (``make_evaluate``); keys [E, 2]."""
+        keys = self._place_keys(keys)
+        job = self._evaluate_job
+        if job is not None:
+            job.join()
+            if job.compiled is not None:
+                try:
+                    return job.compiled(learner, keys, self.hparams_device)
+                except TypeError:  # compiled for other types (a thread-local jax config differed)
+                    self._evaluate_job = None
+        return self.evaluate_jit(learner, keys, self.hparams_device)
+
+    def compile_evaluate_in_background(self, learner: Any) -> None:
+        """Trace, lower and compile the evaluation program in a thread, for ``learner``'s shapes.
+
+        XLA compiles without holding Python's GIL, so this overlaps the training chunk's own
+        compile and the chunks that run before the first evaluation. ``evaluate`` then waits for
+        it and runs the compiled program; if the background compile failed, or compiled for
+        other argument types, ``evaluate`` compiles as usual (and raises what that raises). The
+        thread sees jax's global config (``jax.config.update``), not a caller's thread-local
+        context managers.
+        """
+        if self._evaluate_job is not None:
+            return
+
+        def spec(x):
+            return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding, weak_type=x.aval.weak_type)
+
+        keys = jax.ShapeDtypeStruct((self.num_entries, 2), jnp.uint32, sharding=self.sharding)
+        args = (jax.tree.map(spec, learner), keys, self.hparams_device)
+        self._evaluate_job = _Background(lambda: self.evaluate_jit.lower(*args).compile())
 
     @property
     def num_entries(self) -> int:
@@ -431,11 +471,27 @@ def compile_program(
         c,
         lambda keys: init_j(place_keys(keys), hp_dev),
         chunk,
-        lambda learner, keys: evaluate_j(learner, place_keys(keys), hp_dev),
+        evaluate_j,
         entry_seeds,
         hp,
         shard,
+        hp_dev,
     )
+
+
+class _Background(threading.Thread):
+    """Runs ``fn()`` once in a daemon thread; ``compiled`` is its result, None if it raised."""
+
+    def __init__(self, fn: Callable[[], Any]):
+        super().__init__(daemon=True, name="mjxrl-compile")
+        self.fn, self.compiled = fn, None
+        self.start()
+
+    def run(self) -> None:
+        try:
+            self.compiled = self.fn()
+        except Exception:  # the foreground compile reports it, with the usual traceback
+            self.compiled = None
 
 
 def run(
@@ -469,6 +525,11 @@ def run(
     state, first = (prog.place(start[0]), start[1]) if start is not None else (prog.init(prog.keys()), 0)
     evals: list[dict[str, Any]] = []
     eval_every = t.eval_interval // t.log_interval
+    if t.background_compile and num_chunks // eval_every > first // eval_every:  # an evaluation ahead
+        # Trace and lower the chunk first (cached for its first call), so that the background
+        # job's Python tracing overlaps the chunk's XLA compile rather than its tracing.
+        prog.chunk.lower(state, np.int32(first))
+        prog.compile_evaluate_in_background(state.learner)
     for i in range(first, num_chunks):
         start_time = time.perf_counter()
         state, row = prog.chunk(state, np.int32(i))

@@ -62,6 +62,20 @@ def test_same_seed_same_results_and_seeds_differ(sac_run):
     assert not np.allclose(evals[-1]["returns"][0], evals[-1]["returns"][1])
 
 
+def test_evaluation_compiled_in_background_gives_the_jit_results(sac_run):
+    """The run compiled its evaluation program in a thread (train.background_compile, the default)
+    and used it; that executable gives exactly what the plain jit of the evaluation gives."""
+    cfg, prog, state, _ = sac_run
+    job = prog._evaluate_job
+    assert job is not None and job.compiled is not None
+    keys = np.stack([train.eval_key(cfg, int(s), 7) for s in prog.entry_seeds])
+    background = prog.evaluate(state.learner, keys)
+    assert prog._evaluate_job is job  # not dropped for a type mismatch
+    plain = prog.evaluate_jit(state.learner, keys, prog.hparams_device)
+    for k in ("returns", "lengths", "q_bias_mean", "q_bias_std"):
+        np.testing.assert_array_equal(np.asarray(background[k]), np.asarray(plain[k]))
+
+
 def test_buffer_holds_true_final_obs_at_truncation(sac_run):
     """At a time-limit end the stored next_obs is the final obs, not the auto-reset obs."""
     cfg, _, state, _ = sac_run
