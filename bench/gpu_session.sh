@@ -3,7 +3,7 @@
 # Usage on the device machine, after `source .whl/install.sh`:
 #   bash bench/gpu_session.sh learner_brax $OUT   # issue 4 learner rates, issue 5 Brax side by side
 #   bash bench/gpu_session.sh sweep_dmc $OUT      # issue 8 sweep vs single runs, issue 7 DMC raw rates
-part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings | precision}
+part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings | precision | firsteval}
 out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
@@ -104,6 +104,19 @@ if [ "$part" = ceilings ]; then
       --set env.physics_preset=$p >> "$out/ceilings.jsonl" 2>> "$out/ceilings_err.txt"
     stamp "ceilings $e $p" $? "$t0"
   done; done
+fi
+if [ "$part" = firsteval ]; then
+  # The evaluation program compiled in a background thread (train.background_compile) against at the
+  # first evaluation: wall-clock and the progress lines' elapsed time of the first evaluation.
+  for bg in true false; do
+    t0=$(date +%s%N)
+    MJXRL_NO_COMPILE_CACHE=1 timeout 280 python3 -m mjxrl train --env hopper --algo sac --seeds 16 --steps 800 \
+      --set env.physics_preset=fast --set buffer.capacity=100000 --set train.log_interval=200 \
+      --set train.eval_interval=400 --set train.eval_episodes=5 --set algo.warmup_steps=100 \
+      --set algo.update_after=100 --set train.background_compile=$bg --out "$out/firsteval_$bg" \
+      > /dev/null 2> "$out/firsteval_$bg.txt"
+    stamp "firsteval background=$bg" $? "$t0"
+  done
 fi
 if [ "$part" = precision ]; then
   # Issue 5 item 4: the AQE learner (16 seeds) at each matmul precision (train.matmul_precision).
