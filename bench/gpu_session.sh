@@ -108,7 +108,7 @@ fi
 if [ "$part" = firsteval ]; then
   # The evaluation program compiled in a background thread (train.background_compile) against at the
   # first evaluation: wall-clock and the progress lines' elapsed time of the first evaluation.
-  for bg in true false; do
+  for bg in on off; do
     t0=$(date +%s%N)
     MJXRL_NO_COMPILE_CACHE=1 timeout 280 python3 -m mjxrl train --env hopper --algo sac --seeds 16 --steps 800 \
       --set env.physics_preset=fast --set buffer.capacity=100000 --set train.log_interval=200 \

@@ -222,10 +222,12 @@ class TrainConfig:
     matmul_precision: str = _f(
         "default", "jax matmul precision", choices=("default", "high", "highest", "bfloat16", "tensorfloat32")
     )
-    background_compile: bool = _f(
-        True,
+    background_compile: str = _f(
+        "auto",
         "compile the evaluation program in a background thread while the first chunks compile and run "
-        "(false: at the first evaluation); results do not depend on it",
+        "(off: at the first evaluation; auto: on unless jax's backend is the CPU, where the compile "
+        "competes with the chunks for the same cores); results do not depend on it",
+        choices=("auto", "on", "off"),
     )
 
 

@@ -328,7 +328,7 @@ class Program:
     offset (its seed is ``train.seed + entry_seeds[e]``), ``hparams`` its swept values ([E] arrays;
     empty for a plain run, whose entries are its ``train.num_seeds`` seeds).
     ``init(keys)``, ``chunk(state, chunk_index)``, ``evaluate(learner, keys)``; ``place(state)``;
-    ``compile_evaluate_in_background(learner)``.
+    ``compile_evaluate_in_background(learner)`` (``train.run`` calls it; docs/design.md).
     """
 
     components: Components
@@ -350,36 +350,15 @@ class Program:
 
     def evaluate(self, learner: Any, keys: Any) -> dict[str, jax.Array]:
         """Evaluate every entry's deterministic policy (``make_evaluate``); keys [E, 2]."""
-        keys = self._place_keys(keys)
-        job = self._evaluate_job
-        if job is not None:
-            job.join()
-            if job.compiled is not None:
-                try:
-                    return job.compiled(learner, keys, self.hparams_device)
-                except TypeError:  # compiled for other types (a thread-local jax config differed)
-                    self._evaluate_job = None
-        return self.evaluate_jit(learner, keys, self.hparams_device)
+        evaluate = self._evaluate_job or self.evaluate_jit
+        return evaluate(learner, self._place_keys(keys), self.hparams_device)
 
     def compile_evaluate_in_background(self, learner: Any) -> None:
-        """Trace, lower and compile the evaluation program in a thread, for ``learner``'s shapes.
-
-        XLA compiles without holding Python's GIL, so this overlaps the training chunk's own
-        compile and the chunks that run before the first evaluation. ``evaluate`` then waits for
-        it and runs the compiled program; if the background compile failed, or compiled for
-        other argument types, ``evaluate`` compiles as usual (and raises what that raises). The
-        thread sees jax's global config (``jax.config.update``), not a caller's thread-local
-        context managers.
-        """
-        if self._evaluate_job is not None:
-            return
-
-        def spec(x):
-            return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding, weak_type=x.aval.weak_type)
-
-        keys = jax.ShapeDtypeStruct((self.num_entries, 2), jnp.uint32, sharding=self.sharding)
-        args = (jax.tree.map(spec, learner), keys, self.hparams_device)
-        self._evaluate_job = _Background(lambda: self.evaluate_jit.lower(*args).compile())
+        """Start compiling the evaluation program for ``learner``'s shapes (``BackgroundCompile``);
+        ``evaluate`` then waits for it and runs it."""
+        if self._evaluate_job is None:
+            keys = jax.ShapeDtypeStruct((self.num_entries, 2), jnp.uint32, sharding=self.sharding)
+            self._evaluate_job = BackgroundCompile(self.evaluate_jit, learner, keys, self.hparams_device)
 
     @property
     def num_entries(self) -> int:
@@ -479,19 +458,49 @@ def compile_program(
     )
 
 
-class _Background(threading.Thread):
-    """Runs ``fn()`` once in a daemon thread; ``compiled`` is its result, None if it raised."""
+def background_compile(setting: str = "auto") -> bool:
+    """Whether ``train.background_compile`` = ``setting`` compiles in the background here."""
+    return setting == "on" or (setting == "auto" and jax.default_backend() != "cpu")
 
-    def __init__(self, fn: Callable[[], Any]):
+
+class BackgroundCompile(threading.Thread):
+    """``jitted.lower(*args).compile()`` in a daemon thread; calling this object runs the result.
+
+    ``args`` may be arrays (only their shapes, dtypes and shardings are used, so they may be donated
+    afterwards), ``jax.ShapeDtypeStruct``s or None. XLA compiles without holding Python's GIL, so the
+    compile overlaps the caller's own compiles and the device work it queues meanwhile. A call waits
+    for the thread and runs the compiled program; if the compile failed, or produced a program for
+    other argument types, it calls ``jitted`` instead (which compiles as usual and raises what that
+    raises). The thread sees jax's global config (``jax.config.update``), not a caller's
+    thread-local context managers.
+    """
+
+    def __init__(self, jitted: Callable, *args: Any):
         super().__init__(daemon=True, name="mjxrl-compile")
-        self.fn, self.compiled = fn, None
+        self.jitted, self.compiled = jitted, None
+        self._specs = jax.tree.map(_spec, args)
         self.start()
 
     def run(self) -> None:
         try:
-            self.compiled = self.fn()
-        except Exception:  # the foreground compile reports it, with the usual traceback
+            self.compiled = self.jitted.lower(*self._specs).compile()
+        except Exception:  # the foreground call compiles again and reports it, with its traceback
             self.compiled = None
+
+    def __call__(self, *args: Any) -> Any:
+        self.join()
+        if self.compiled is not None:
+            try:
+                return self.compiled(*args)
+            except TypeError:  # compiled for other types (e.g. a thread-local jax config differed)
+                self.compiled = None
+        return self.jitted(*args)
+
+
+def _spec(x: Any) -> Any:
+    if isinstance(x, jax.Array):
+        return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding, weak_type=x.aval.weak_type)
+    return jax.ShapeDtypeStruct(x.shape, x.dtype) if isinstance(x, np.ndarray) else x
 
 
 def run(
@@ -525,7 +534,7 @@ def run(
     state, first = (prog.place(start[0]), start[1]) if start is not None else (prog.init(prog.keys()), 0)
     evals: list[dict[str, Any]] = []
     eval_every = t.eval_interval // t.log_interval
-    if t.background_compile and num_chunks // eval_every > first // eval_every:  # an evaluation ahead
+    if background_compile(t.background_compile) and num_chunks // eval_every > first // eval_every:
         # Trace and lower the chunk first (cached for its first call), so that the background
         # job's Python tracing overlaps the chunk's XLA compile rather than its tracing.
         prog.chunk.lower(state, np.int32(first))

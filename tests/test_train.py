@@ -12,7 +12,8 @@ SETS = ["train.num_seeds=2", "train.num_env_steps=4000", "algo.hidden_sizes=[64,
 
 @pytest.fixture(scope="module")
 def sac_run():
-    cfg = config.resolve("point", "sac", sets=SETS)
+    # background_compile "auto" is off on the CPU backend; "on" tests that path here.
+    cfg = config.resolve("point", "sac", sets=[*SETS, "train.background_compile=on"])
     prog = train.compile_program(cfg)
     state, evals = train.run(cfg, program=prog)
     return cfg, prog, state, evals
@@ -63,14 +64,14 @@ def test_same_seed_same_results_and_seeds_differ(sac_run):
 
 
 def test_evaluation_compiled_in_background_gives_the_jit_results(sac_run):
-    """The run compiled its evaluation program in a thread (train.background_compile, the default)
-    and used it; that executable gives exactly what the plain jit of the evaluation gives."""
+    """The run compiled its evaluation program in a thread (train.background_compile=on) and used
+    it; that executable gives exactly what the plain jit of the evaluation gives."""
     cfg, prog, state, _ = sac_run
     job = prog._evaluate_job
     assert job is not None and job.compiled is not None
     keys = np.stack([train.eval_key(cfg, int(s), 7) for s in prog.entry_seeds])
     background = prog.evaluate(state.learner, keys)
-    assert prog._evaluate_job is job  # not dropped for a type mismatch
+    assert job.compiled is not None  # not dropped for a type mismatch
     plain = prog.evaluate_jit(state.learner, keys, prog.hparams_device)
     for k in ("returns", "lengths", "q_bias_mean", "q_bias_std"):
         np.testing.assert_array_equal(np.asarray(background[k]), np.asarray(plain[k]))

@@ -35,7 +35,7 @@ from ..config import ConfigError, merge
 from ..envs import PHYSICS_PRESETS
 from ..envs import make as make_env
 from ..logging import EVAL_COLUMNS, _fmt, _hms, prepare_out_dir
-from ..train import make_evaluate
+from ..train import BackgroundCompile, background_compile, make_evaluate
 from .base import Dataset, OfflineAlgorithm
 from .config import OfflineConfig, Schedule, run_config_dict, schedule
 from .registry import get
@@ -320,6 +320,11 @@ def run_offline(
     )
     start = time.time()
     state = prog.init(seed_keys(cfg), dataset)
+    # Off the CPU, the evaluation program (MJX) compiles in a thread while the first chunk runs.
+    evaluate = prog.evaluate
+    if sched.num_evals and background_compile():
+        keys_spec = jax.ShapeDtypeStruct((cfg.seeds, 2), jnp.uint32)
+        evaluate = BackgroundCompile(prog.evaluate, state.learner, keys_spec)
     evals: list[dict[str, Any]] = []
     try:
         for i in range(sched.num_evals):
@@ -330,7 +335,7 @@ def run_offline(
             updates = (i + 1) * sched.updates_per_eval
             epoch = sched.epoch(updates)
             keys = jnp.stack([eval_key(cfg, s, i + 1) for s in range(cfg.seeds)])
-            result = jax.device_get(prog.evaluate(state.learner, keys))
+            result = jax.device_get(evaluate(state.learner, keys))
             evals.append({"epoch": epoch, "updates": updates, **result})
             if writer:
                 writer.train_rows(epoch, updates, row, ups)
