@@ -337,6 +337,28 @@ def test_bail_selects_p_percent_and_the_good_behaviour(bail_run):
     assert result.score["score_mean"] > -25
 
 
+def test_background_evaluation_compile_gives_the_same_run(bail_run, point_dataset, monkeypatch):
+    """With the evaluation program compiled in a thread (what "auto" does off the CPU), the same
+    program repeats the run exactly: every evaluation and the final learner."""
+    ds, _ = point_dataset
+    cfg, algo_cfg, result, _, program = bail_run
+    started = []
+
+    class Recording(loop.BackgroundCompile):
+        def run(self):
+            super().run()
+            started.append(self.compiled is not None)
+
+    monkeypatch.setattr(loop, "background_compile", lambda setting="auto": True)
+    monkeypatch.setattr(loop, "BackgroundCompile", Recording)
+    again = run_offline(cfg, ds, POINT_META, None, algo_cfg, program=program, quiet=True)
+    assert started == [True]
+    for a, b in zip(result.evals, again.evals, strict=True):
+        np.testing.assert_array_equal(a["returns"], b["returns"])
+    for x, y in zip(jax.tree.leaves(result.state.learner), jax.tree.leaves(again.state.learner)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_loop_writes_eval_csv_and_the_protocol_score(bail_run):
     cfg, _, result, _, _ = bail_run
     with open(f"{result.out_dir}/eval.csv", newline="") as f:
