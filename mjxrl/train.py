@@ -342,16 +342,13 @@ class Program:
     _evaluate_job: Any = dataclasses.field(default=None, repr=False)
 
     def place(self, state: Any) -> Any:
-        """``state`` (e.g. restored from a checkpoint) laid out as this program's chunks expect."""
+        """``state`` (e.g. restored from a checkpoint), or entry keys, laid out as the programs expect."""
         return state if self.sharding is None else put(state, self.sharding)
-
-    def _place_keys(self, keys: Any) -> Any:
-        return keys if self.sharding is None else put(keys, self.sharding)
 
     def evaluate(self, learner: Any, keys: Any) -> dict[str, jax.Array]:
         """Evaluate every entry's deterministic policy (``make_evaluate``); keys [E, 2]."""
         evaluate = self._evaluate_job or self.evaluate_jit
-        return evaluate(learner, self._place_keys(keys), self.hparams_device)
+        return evaluate(learner, self.place(keys), self.hparams_device)
 
     def compile_evaluate_in_background(self, learner: Any) -> None:
         """Start compiling the evaluation program for ``learner``'s shapes (``BackgroundCompile``);
