@@ -148,6 +148,26 @@ def test_bench_batches_one_line_per_batch(capsys):
 
 
 @pytest.mark.slow
+def test_bench_brax_runs_both_trainers_on_the_same_settings(capsys):
+    """``--brax``: brax's SAC and ours train the same env; each side's rate comes from its own evals."""
+    argv = ["bench", "--env", "point", "--algo", "sac", "--brax", "--num-envs", "2", "--steps", "1200"]
+    argv += [*TINY, "--set", "train.log_interval=200", "--set", "train.eval_interval=400"]
+    argv += ["--set", "algo.update_after=200", "--set", "algo.warmup_steps=200"]
+    assert main(argv) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert (rec["env"], rec["num_envs"]) == ("point", 2)
+    ours, brax = rec["mjxrl"], rec["brax_sac"]
+    assert [e["env_steps"] for e in ours["evals"]] == [400, 800, 1200]
+    # brax evaluates before training too, then num_evals - 1 more times up to num_timesteps.
+    steps = [e["env_steps"] for e in brax["evals"]]
+    assert steps[0] == 0 and len(steps) == 4 and steps[-1] >= 1200
+    for side in (ours, brax):
+        assert side["env_steps_per_s"] > 0 and side["first_eval_s"] > 0
+        assert all(e["return"] == e["return"] for e in side["evals"])  # not NaN
+    assert rec["speedup"] == pytest.approx(ours["env_steps_per_s"] / brax["env_steps_per_s"])
+
+
+@pytest.mark.slow
 def test_bench_presets_measures_every_preset(capsys):
     """``--presets``: one line per preset; faithful is its own reference, brax's 1 iteration differs."""
     assert main(["bench", "--env", "hopper", "--presets", "--seeds", "2", "--raw-steps", "20"]) == 0
