@@ -77,6 +77,26 @@ def test_evaluation_compiled_in_background_gives_the_jit_results(sac_run):
         np.testing.assert_array_equal(np.asarray(background[k]), np.asarray(plain[k]))
 
 
+def test_background_compile_falls_back_to_the_jit():
+    """A call of other argument types than compiled for, or a compile that failed, runs the jit
+    (which gives its result, or raises its own error in the caller's thread)."""
+    f = jax.jit(lambda x: 2 * x)
+    job = train.BackgroundCompile(f, jax.ShapeDtypeStruct((3,), jnp.float32))
+    np.testing.assert_array_equal(job(jnp.ones(3, jnp.float32)), 2 * np.ones(3))
+    assert job.compiled is not None
+    np.testing.assert_array_equal(job(jnp.ones(5, jnp.float32)), 2 * np.ones(5))  # other shape
+    assert job.compiled is None  # dropped: later calls go to the jit
+
+    def bad(x):
+        raise ValueError("bad program")
+
+    job = train.BackgroundCompile(jax.jit(bad), jax.ShapeDtypeStruct((3,), jnp.float32))
+    job.join()
+    assert job.compiled is None
+    with pytest.raises(ValueError, match="bad program"):
+        job(jnp.ones(3, jnp.float32))
+
+
 def test_buffer_holds_true_final_obs_at_truncation(sac_run):
     """At a time-limit end the stored next_obs is the final obs, not the auto-reset obs."""
     cfg, _, state, _ = sac_run
