@@ -3,7 +3,7 @@
 # Usage on the device machine, after `source .whl/install.sh`:
 #   bash bench/gpu_session.sh learner_brax $OUT   # issue 4 learner rates, issue 5 Brax side by side
 #   bash bench/gpu_session.sh sweep_dmc $OUT      # issue 8 sweep vs single runs, issue 7 DMC raw rates
-part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings | precision | firsteval}
+part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings | precision | firsteval | lsiters}
 out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
@@ -117,6 +117,18 @@ if [ "$part" = firsteval ]; then
       > /dev/null 2> "$out/firsteval_$bg.txt"
     stamp "firsteval background=$bg" $? "$t0"
   done
+fi
+if [ "$part" = lsiters ]; then
+  # Issue 5 item 4 (MJX solver settings): under vmap the line search runs all its ls_iterations in every
+  # Newton iteration, while ~80% of line searches need <= 4 (CPU counts and fidelity: docs/envs.md). Raw
+  # thesis-mode stepping (16 envs, fast preset) at ls_iterations 12 (the preset) / 8 / 6 / 4.
+  for e in hopper ant; do for ls in 12 8 6 4; do
+    t0=$(date +%s%N)
+    timeout 90 python3 -m mjxrl bench --env "$e" --algo sac --no-train --raw-steps 50 --seeds 16 \
+      --set env.physics_preset=fast --set env.physics.ls_iterations=$ls 2>> "$out/lsiters_err.txt" \
+      | sed "s/^{/{\"ls_iterations\": $ls, /" >> "$out/lsiters.jsonl"
+    stamp "lsiters $e $ls" "${PIPESTATUS[0]}" "$t0"
+  done; done
 fi
 if [ "$part" = precision ]; then
   # Issue 5 item 4: the AQE learner (16 seeds) at each matmul precision (train.matmul_precision).

@@ -188,8 +188,13 @@ def _max_diff(a: Any, b: np.ndarray) -> float:
     return float(np.max(np.abs(np.asarray(a) - b)))
 
 
-def physics_presets(cfg: Config, num_steps: int) -> list[dict[str, Any]]:
+def physics_presets(
+    cfg: Config, num_steps: int, variants: dict[str, dict[str, Any]] | None = None
+) -> list[dict[str, Any]]:
     """Speed and fidelity of every physics preset (``envs.PHYSICS_PRESETS``) on ``cfg``'s task.
+
+    ``variants`` (name -> ``Physics`` fields) replaces the presets by other settings to compare; the
+    faithful model (``{}``) is always the reference and comes first as ``"faithful"``.
 
     ``seeds x num_envs`` envs of the raw task, uniform random actions of the action space, the same
     initial states and actions for every preset. Per preset: ``ms_per_step`` (``jit(scan(vmap(step)))``,
@@ -218,9 +223,8 @@ def physics_presets(cfg: Config, num_steps: int) -> list[dict[str, Any]]:
     ref_states = ref_qvel = ref_qpos = acts = None
     out = []
     # "faithful" first: its rollout is the reference of the others.
-    order = ["faithful", *(name for name in PHYSICS_PRESETS if name != "faithful")]
-    for name in order:
-        physics = PHYSICS_PRESETS[name]
+    variants = {"faithful": {}, **{k: v for k, v in (variants or PHYSICS_PRESETS).items() if k != "faithful"}}
+    for name, physics in variants.items():
         env = make_env(cfg.env.name, physics=physics, **cfg.env.task)
         run = rollout(env)
         t0 = time.perf_counter()

@@ -177,3 +177,17 @@ def test_bench_presets_measures_every_preset(capsys):
     assert faithful["one_step_qvel_rel_error"] == 0 and faithful["rollout_qpos_max_abs_diff"] == 0
     assert brax["one_step_qvel_rel_error"] > 0 and brax["physics"]["iterations"] == 1
     assert all(r["ms_per_step"] > 0 and r["nonfinite_fraction"] == 0 for r in recs)
+
+
+@pytest.mark.slow
+def test_physics_presets_compares_given_variants_against_faithful():
+    """``physics_presets(variants=...)``: faithful first as the reference, then exactly the variants."""
+    from mjxrl import config
+    from mjxrl.bench import physics_presets
+
+    cfg = config.resolve("hopper", "sac", sets=["train.num_seeds=2"])
+    variants = {"it1": {"iterations": 1, "ls_iterations": 4}, "faithful": {"iterations": 1}}
+    recs = physics_presets(cfg, 20, variants)
+    assert [r["preset"] for r in recs] == ["faithful", "it1"]  # a variant cannot replace the reference
+    assert recs[0]["physics"] == {} and recs[0]["one_step_qvel_rel_error"] == 0
+    assert recs[1]["physics"] == variants["it1"] and recs[1]["one_step_qvel_rel_error"] > 0

@@ -1,0 +1,99 @@
+"""How many constraint-solver and line-search iterations MJX really uses, and what capping them costs.
+
+python scripts/solver_usage.py counts ENV [STEPS]
+    Faithful physics, 16 envs, uniform random actions: the distribution of Newton iterations per
+    solve and of line-search iterations per line search (one JSON line). It counts by re-executing
+    MJX's ``solve`` and ``_linesearch`` with a ``jax.debug.callback`` added after their loops (the
+    source is patched in memory; the assertions below fail loudly if MJX's code has changed), so run
+    it in its own process and read no timing from it.
+python scripts/solver_usage.py fidelity ENV [STEPS] [LS ...]
+    ``mjxrl.bench.physics_presets`` with the "fast" preset's 25 iterations and each line-search cap
+    LS (default 12 8 6 4): one-step |qvel| error against faithful, and CPU ms per step (one JSON line
+    per setting).
+"""
+
+import collections
+import inspect
+import json
+import sys
+
+import jax
+import numpy as np
+
+from mjxrl import config
+
+
+def _summary(counts: collections.Counter) -> dict:
+    total = sum(counts.values())
+    acc, p99 = 0, None
+    for k in sorted(counts):
+        acc += counts[k]
+        if p99 is None and acc >= 0.99 * total:
+            p99 = k
+    return {
+        "n": total,
+        "mean": round(sum(k * v for k, v in counts.items()) / total, 2),
+        "p99": p99,
+        "max": max(counts),
+        "hist": {int(k): v for k, v in sorted(counts.items())},
+    }
+
+
+def counts(env_name: str, steps: int) -> dict:
+    from mujoco.mjx._src import solver
+
+    niter, ls = collections.Counter(), collections.Counter()
+    solver._count_niter = lambda x: niter.update(np.asarray(x).ravel().tolist())
+    solver._count_ls = lambda x: ls.update(np.asarray(x).ravel().tolist())
+    src = inspect.getsource(solver._linesearch)
+    loop = "  ls_ctx = _while_loop_scan(cond, body, ls_ctx, m.opt.ls_iterations)\n"
+    assert loop in src, "mjx's _linesearch changed: update this script"
+    src = src.replace(loop, loop + "  jax.debug.callback(_count_ls, ls_ctx.ls_iter)\n")
+    exec(compile(src, "_linesearch", "exec"), solver.__dict__)
+    src = inspect.getsource(solver.solve)
+    end = "  d = d.tree_replace({"
+    assert end in src, "mjx's solve changed: update this script"
+    src = src.replace(end, "  jax.debug.callback(_count_niter, ctx.solver_niter)\n" + end, 1)
+    exec(compile(src, "solve", "exec"), solver.__dict__)
+
+    from mjxrl.envs import make
+
+    env, n = make(env_name), 16
+    shape = (steps, n, env.action_size)
+    actions = jax.random.uniform(jax.random.PRNGKey(0), shape, minval=env.action_low, maxval=env.action_high)
+
+    def rollout(keys):
+        step = lambda s, a: (jax.vmap(env.step)(s, a), None)  # noqa: E731
+        return jax.lax.scan(step, jax.vmap(env.reset)(keys), actions)[0]
+
+    jax.block_until_ready(jax.jit(rollout)(jax.random.split(jax.random.PRNGKey(1), n)))
+    opt = env.mj_model.opt
+    return {
+        "env": env_name,
+        "envs": n,
+        "steps": steps,
+        "iterations_cap": int(opt.iterations),
+        "ls_iterations_cap": int(opt.ls_iterations),
+        "solver_iterations": _summary(niter),
+        "line_search_iterations": _summary(ls),
+    }
+
+
+def fidelity(env_name: str, steps: int, caps: list[int]) -> list[dict]:
+    from mjxrl.bench import physics_presets
+
+    cfg = config.resolve(env_name, "sac", sets=["train.num_seeds=16"])
+    variants = {f"ls{c}": {"iterations": 25, "ls_iterations": c} for c in caps}
+    return physics_presets(cfg, steps, variants)
+
+
+if __name__ == "__main__":
+    mode, env_name = sys.argv[1], sys.argv[2]
+    steps = int(sys.argv[3]) if len(sys.argv) > 3 else 100
+    if mode == "counts":
+        print(json.dumps(counts(env_name, steps)))
+    elif mode == "fidelity":
+        for rec in fidelity(env_name, steps, [int(c) for c in sys.argv[4:]] or [12, 8, 6, 4]):
+            print(json.dumps(rec))
+    else:
+        sys.exit(f"mode {mode!r}: valid are counts, fidelity")
