@@ -135,6 +135,12 @@ class AlgoConfig:
     critic_hidden_sizes: tuple = _f(
         (), "critic hidden units per layer (empty = algo.hidden_sizes; TQC: 512x3)"
     )
+    critic_action_layer: int = _f(
+        0,
+        "critic hidden layer whose input gets the action: 0 = the input layer, with the observation; "
+        "1 = the second layer, after the observation's first layer (the DDPG of the BCQ/TD3 authors)",
+        minimum=0,
+    )
     target_reduction: str = _f(
         "min",
         "how the N*h target estimates become the target: min (clipped double Q), keep_k (AQE: mean of "
@@ -494,6 +500,12 @@ def validate(cfg: Config) -> None:
     if len(cfg.algo.hidden_sizes) < 1 or min(cfg.algo.hidden_sizes) < 1:
         raise ConfigError(
             f"algo.hidden_sizes={cfg.algo.hidden_sizes} must be a non-empty list of positive ints"
+        )
+    critic_layers = len(a.critic_hidden_sizes or a.hidden_sizes)
+    if a.critic_action_layer >= critic_layers:
+        raise ConfigError(
+            f"algo.critic_action_layer={a.critic_action_layer} but the critic has {critic_layers} hidden "
+            f"layers; valid: 0..{critic_layers - 1}"
         )
 
 

@@ -20,16 +20,23 @@ KERNEL_INITS = {
 
 
 class MLP(nn.Module):
-    """ReLU MLP with a linear output layer."""
+    """ReLU MLP with a linear output layer.
+
+    ``late`` (optional) is concatenated to the input of hidden layer ``late_layer`` (0: to ``x``
+    itself): the critic of the DDPG/TD3 authors' DDPG feeds the action to its second layer.
+    """
 
     hidden_sizes: Sequence[int]
     out_size: int
     weight_init: str = "xavier_uniform"
+    late_layer: int = 0
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, late: jax.Array | None = None) -> jax.Array:
         init = KERNEL_INITS[self.weight_init]
-        for h in self.hidden_sizes:
+        for i, h in enumerate(self.hidden_sizes):
+            if late is not None and i == self.late_layer:
+                x = jnp.concatenate([x, late], axis=-1)
             x = nn.relu(nn.Dense(h, kernel_init=init)(x))
         return nn.Dense(self.out_size, kernel_init=init)(x)
 
@@ -40,16 +47,17 @@ class CriticEnsemble(nn.Module):
     The h heads of a member share its hidden layers and have their own output unit (AQE's
     multi-head critics; TQC's atoms). Returns ``q: [..., num_critics * heads]``, member-major
     (member i's heads are columns i*h ... i*h + h - 1). The program does not grow with N or h.
+    ``action_layer``: the hidden layer whose input gets the action (0: the input layer, with obs).
     """
 
     hidden_sizes: Sequence[int]
     num_critics: int
     weight_init: str = "xavier_uniform"
     heads: int = 1
+    action_layer: int = 0
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
-        x = jnp.concatenate([obs, action], axis=-1)
         ensemble = nn.vmap(
             MLP,
             variable_axes={"params": 0},
@@ -58,7 +66,8 @@ class CriticEnsemble(nn.Module):
             out_axes=-2,
             axis_size=self.num_critics,
         )
-        q = ensemble(self.hidden_sizes, self.heads, self.weight_init)(x)  # [..., N, h]
+        mlp = ensemble(self.hidden_sizes, self.heads, self.weight_init, self.action_layer)
+        q = mlp(obs, action)  # [..., N, h]
         return q.reshape(*q.shape[:-2], self.num_critics * self.heads)
 
 

@@ -533,7 +533,8 @@ def test_critic_weight_decay_enters_adam_as_pytorch_does():
     """``algo.critic_weight_decay`` (BCQ's DDPG: Adam(weight_decay=1e-2)): the L2 gradient wd * p is
     added before Adam, so with wd dominating the loss gradient, Adam's first step is -lr sign(p) on
     every kernel entry (AdamW-style decoupled decay would step -lr (sign(g) + wd p) instead)."""
-    cfg = config.resolve("point", "ddpg-bcq", sets=[*SETS, "algo.critic_weight_decay=1000"]).algo
+    bcq_sets = [*SETS, "algo.hidden_sizes=[16,16]"]  # its critic takes the action at layer 2
+    cfg = config.resolve("point", "ddpg-bcq", sets=[*bcq_sets, "algo.critic_weight_decay=1000"]).algo
     algo = algos.make(cfg, SPACE)
     ls = algo.init(jax.random.PRNGKey(0), jnp.zeros(OBS), jnp.zeros(ACT))
     new, _, _ = jax.jit(algo.update)(ls, _sample(1.0), KEY, jnp.asarray(False))
@@ -548,7 +549,33 @@ def test_critic_weight_decay_enters_adam_as_pytorch_does():
     for old, upd in kernels:
         np.testing.assert_allclose(upd - old, -cfg.critic_lr * np.sign(old), atol=1e-4)
     # Without it the step follows the loss gradient's sign instead.
-    plain = algos.make(config.resolve("point", "ddpg-bcq", sets=SETS).algo, SPACE)
+    plain = algos.make(config.resolve("point", "ddpg-bcq", sets=bcq_sets).algo, SPACE)
     new0, _, _ = jax.jit(plain.update)(ls, _sample(1.0), KEY, jnp.asarray(False))
     old, upd = np.asarray(jax.tree.leaves(ls.critic)[1]), np.asarray(jax.tree.leaves(new0.critic)[1])
     assert not np.allclose(upd - old, -cfg.critic_lr * np.sign(old), atol=1e-4)
+
+
+def test_critic_action_layer_feeds_the_action_to_the_second_layer():
+    """``algo.critic_action_layer=1`` (the BCQ/TD3 authors' DDPG critic): Q = W3 relu(W2 [relu(W1 s); a]),
+    checked against that formula written out; 0 keeps the action at the input with the observation."""
+    s, a = jax.random.normal(KEY, (5, OBS)), jax.random.uniform(KEY, (5, ACT), minval=-1)
+    late = CriticEnsemble((8, 6), num_critics=2, action_layer=1)
+    p = late.init(jax.random.PRNGKey(1), s, a)["params"]["VmapMLP_0"]
+    assert p["Dense_0"]["kernel"].shape == (2, OBS, 8)
+    assert p["Dense_1"]["kernel"].shape == (2, 8 + ACT, 6)
+    q = late.apply({"params": {"VmapMLP_0": p}}, s, a)
+    for i in range(2):
+        layer = [(p[f"Dense_{j}"]["kernel"][i], p[f"Dense_{j}"]["bias"][i]) for j in range(3)]
+        h = jax.nn.relu(s @ layer[0][0] + layer[0][1])
+        h = jax.nn.relu(jnp.concatenate([h, a], -1) @ layer[1][0] + layer[1][1])
+        np.testing.assert_allclose(q[:, i], (h @ layer[2][0] + layer[2][1])[:, 0], rtol=1e-5, atol=1e-6)
+    early = CriticEnsemble((8, 6), num_critics=2).init(jax.random.PRNGKey(1), s, a)["params"]["VmapMLP_0"]
+    assert early["Dense_0"]["kernel"].shape == (2, OBS + ACT, 8)
+    # The ddpg-bcq preset uses it; a layer the critic does not have is refused.
+    bcq = config.resolve("point", "ddpg-bcq", sets=[*SETS, "algo.hidden_sizes=[16,16]"])
+    assert bcq.algo.critic_action_layer == 1
+    ls = algos.make(bcq.algo, SPACE).init(jax.random.PRNGKey(0), jnp.zeros(OBS), jnp.zeros(ACT))
+    first = jax.tree.leaves(ls.critic["params"]["VmapMLP_0"]["Dense_0"])
+    assert any(leaf.shape[-2:] == (OBS, bcq.algo.hidden_sizes[0]) for leaf in first)
+    with pytest.raises(config.ConfigError, match="valid: 0..1"):
+        config.resolve("point", "ddpg", sets=["algo.hidden_sizes=[16,16]", "algo.critic_action_layer=2"])

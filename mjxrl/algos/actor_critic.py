@@ -99,7 +99,9 @@ def make(spec: ActorSpec, cfg: AlgoConfig, action_size: int) -> Algorithm:
     """Assemble an ``Algorithm`` from an ``ActorSpec`` and the learner config."""
     reduce_target = make_target_reduction(cfg)
     critic_hidden = tuple(cfg.critic_hidden_sizes) or tuple(cfg.hidden_sizes)
-    critic_net = CriticEnsemble(critic_hidden, cfg.num_critics, cfg.weight_init, cfg.critic_heads)
+    critic_net = CriticEnsemble(
+        critic_hidden, cfg.num_critics, cfg.weight_init, cfg.critic_heads, cfg.critic_action_layer
+    )
 
     def adam(lr: float, weight_decay: float = 0.0) -> optax.GradientTransformation:
         parts = [optax.clip_by_global_norm(cfg.grad_clip_norm)] if cfg.grad_clip_norm > 0 else []
