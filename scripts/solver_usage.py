@@ -31,6 +31,8 @@ from mjxrl import config
 
 def _summary(counts: collections.Counter) -> dict:
     total = sum(counts.values())
+    if not total:  # an env with no constraints (e.g. point) never runs the solver
+        return {"n": 0, "mean": None, "p99": None, "max": None, "hist": {}}
     acc, p99 = 0, None
     for k in sorted(counts):
         acc += counts[k]
