@@ -311,7 +311,8 @@ def bail_run(point_dataset, tmp_path_factory):
     cfg, algo_cfg = resolve("bail", BAIL_SETS, seeds=2, epochs=20)
     out = tmp_path_factory.mktemp("bail")
     program = compile_program(cfg, algo_cfg, ds, POINT_META)
-    result = run_offline(cfg, ds, POINT_META, str(out), algo_cfg, program=program, quiet=True)
+    with open(out / "progress.txt", "w") as progress:
+        result = run_offline(cfg, ds, POINT_META, str(out), algo_cfg, program=program, stream=progress)
     return cfg, algo_cfg, result, good, program
 
 
@@ -363,7 +364,13 @@ def test_loop_writes_eval_csv_and_the_protocol_score(bail_run):
     cfg, _, result, _, _ = bail_run
     with open(f"{result.out_dir}/eval.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == cfg.seeds * 40  # 20 epochs, an evaluation every 0.5 epoch
+    # 20 epochs, an evaluation every 0.5 epoch once the policy trains: the switch is at update 205
+    # (epoch 10.25), so the first evaluation is the chunk ending at update 210 (epoch 10.5).
+    assert len(rows) == cfg.seeds * 20
+    assert min(float(r["epoch"]) for r in rows) == 10.5
+    lines = open(f"{result.out_dir}/progress.txt").read().splitlines()
+    assert sum("no eval: the policy trains from epoch 10.25" in line for line in lines) == 20
+    assert sum("eval return" in line for line in lines) == 20 and "score" in lines[-1]
     per_seed = []
     for seed in (0, 1):
         means = [float(r["return_mean"]) for r in rows if int(r["seed"]) == seed]

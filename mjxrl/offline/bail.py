@@ -298,9 +298,12 @@ def make_bail(cfg: BAILConfig, obs_size: int, action_size: int) -> OfflineAlgori
         state = parts.init(key, dataset)
         return parts.select_all(state, dataset) if cfg.selection == "return" else state
 
+    def policy_start(rows: int, batch: int) -> int:
+        return max(1, round(cfg.envelope_epochs * updates_per_epoch(rows, batch)))
+
     def update(state: BAILState, dataset: Dataset, indices: jax.Array, key: jax.Array, step: jax.Array):
         rows, batch = dataset.size, indices.shape[0]
-        switch = max(1, round(cfg.envelope_epochs * updates_per_epoch(rows, batch)))
+        switch = policy_start(rows, batch)
         val_every = _validation_interval(cfg, rows, batch)
 
         def envelope_phase(s: BAILState):
@@ -326,7 +329,7 @@ def make_bail(cfg: BAILConfig, obs_size: int, action_size: int) -> OfflineAlgori
         )
         return state, metrics
 
-    return OfflineAlgorithm(init, update, parts.act, parts.sample_indices)
+    return OfflineAlgorithm(init, update, parts.act, parts.sample_indices, policy_start)
 
 
 def make_pbail(cfg: PBAILConfig, obs_size: int, action_size: int) -> OfflineAlgorithm:

@@ -74,12 +74,16 @@ class OfflineAlgorithm(NamedTuple):
       policy, actions in [-1, 1].
     - ``sample_indices(state, key, batch_size) -> [B] int32``: which rows the next update uses; uniform
       over the dataset for most learners, over the selected rows for BAIL's imitation phase.
+    - ``policy_start(dataset_size, batch_size) -> int``: the first update that trains the policy (BAIL:
+      the end of its envelope phase; 0 for the rest). The loop evaluates only from there on: before
+      it the policy is its initialisation.
     """
 
     init: Callable[[jax.Array, Dataset], Any]
     update: Callable[[Any, Dataset, jax.Array, jax.Array, jax.Array], tuple[Any, dict[str, jax.Array]]]
     act: Callable[[Any, jax.Array], jax.Array]
     sample_indices: Callable[[Any, jax.Array, int], jax.Array]
+    policy_start: Callable[[int, int], int] = lambda dataset_size, batch_size: 0
 
 
 class OfflineSpec(NamedTuple):

@@ -5,7 +5,10 @@ dataset, indices, key, step)`` with ``step`` the UNBATCHED run-wide update index
 as BAIL's envelope -> imitation are driven by it). One chunk is the ``updates_per_eval`` updates
 between two evaluations (0.5 epoch by default; 1 epoch = ``dataset.size`` samples). The host runs the
 chunks, evaluates the deterministic policy in the dataset's env (``eval_episodes`` episodes, the
-online loop's ``mjxrl.train.make_evaluate``), writes the run files and prints progress.
+online loop's ``mjxrl.train.make_evaluate``), writes the run files and prints progress. Chunks that
+end before ``algo.policy_start`` (BAIL's envelope phase: the policy is still its initialisation) are
+not evaluated; the first evaluation is the one at or after it (the thesis' BAIL curves start at
+epoch 50), and the last chunk is always evaluated.
 
 The protocol score (thesis 5.3.2): per seed, the mean of its last ``score_evals`` (10) evaluations
 (epochs 95.5-100 of 100); reported as mean and (population) std over seeds.
@@ -327,6 +330,8 @@ def run_offline(
         keys_spec = jax.ShapeDtypeStruct((cfg.seeds, 2), jnp.uint32)
         evaluate = BackgroundCompile(prog.evaluate, state.learner, keys_spec)
     evals: list[dict[str, Any]] = []
+    policy_start = prog.algo.policy_start(dataset.size, sched.batch_size)
+    evaluated_since = None  # wall time when the first evaluated chunk started (for the ETA)
     try:
         for i in range(sched.num_evals):
             t0 = time.perf_counter()
@@ -335,6 +340,17 @@ def run_offline(
             ups = sched.updates_per_eval * cfg.seeds / max(time.perf_counter() - t0, 1e-9)
             updates = (i + 1) * sched.updates_per_eval
             epoch = sched.epoch(updates)
+            if updates < policy_start and i < sched.num_evals - 1:  # the policy is untrained
+                if writer:
+                    writer.train_rows(epoch, updates, row, ups)
+                say(
+                    f"epoch {epoch:7.2f}/{cfg.epochs:g} | {updates:>9,} updates | {ups:,.0f} updates/s "
+                    f"(all seeds) | no eval: the policy trains from epoch "
+                    f"{sched.epoch(policy_start):g} | elapsed {_hms(time.time() - start)}"
+                )
+                continue
+            if evaluated_since is None:
+                evaluated_since = time.time() - (time.perf_counter() - t0)
             keys = jnp.stack([eval_key(cfg, s, i + 1) for s in range(cfg.seeds)])
             result = jax.device_get(evaluate(state.learner, keys))
             evals.append({"epoch": epoch, "updates": updates, **result})
@@ -343,7 +359,7 @@ def run_offline(
                 writer.eval_rows(epoch, updates, result)
             means = np.asarray(result["returns"]).mean(axis=1)
             elapsed = time.time() - start
-            eta = elapsed / (i + 1) * (sched.num_evals - i - 1)
+            eta = (time.time() - evaluated_since) / len(evals) * (sched.num_evals - i - 1)
             say(
                 f"epoch {epoch:7.2f}/{cfg.epochs:g} | {updates:>9,} updates | {ups:,.0f} updates/s "
                 f"(all seeds) | eval return {means.mean():.1f} ± {means.std():.1f} (over seeds) | "
