@@ -635,10 +635,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench
 
-    base = _resolve(args)
-    # Time chunks with updates running: start-up shorter than one chunk unless the user set it.
-    extra = []
     user_keys = " ".join(args.set)
+    extra = []
+    if args.no_train and args.num_envs:  # no loop runs: its intervals need only be multiples of num_envs
+        keys = ("log_interval", "eval_interval", "num_env_steps")
+        extra = [f"train.{k}={args.num_envs}" for k in keys if f"train.{k}" not in user_keys]
+    base = _resolve(args, extra)
+    # Time chunks with updates running: start-up shorter than one chunk unless the user set it.
     if "algo.warmup_steps" not in user_keys:
         extra.append("algo.warmup_steps=0")
     if "algo.update_after" not in user_keys:

@@ -147,6 +147,18 @@ def test_bench_batches_one_line_per_batch(capsys):
     assert "positive integers" in capsys.readouterr().err
 
 
+def test_bench_no_train_takes_any_num_envs(capsys):
+    """``--no-train --num-envs 24``: no loop runs, so the loop's intervals (default log_interval 1000,
+    not a multiple of 24) follow the batch instead of refusing it."""
+    argv = ["bench", "--env", "point", "--algo", "sac", "--no-train", "--num-envs", "24", "--raw-steps", "5"]
+    assert main(argv) == 0
+    rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rec["num_envs"] == 24 and rec["raw_env_steps_per_s"] > 0 and "train_env_steps_per_s" not in rec
+    # Training still checks the intervals against num_envs.
+    assert main(["bench", "--env", "point", "--algo", "sac", "--num-envs", "24", "--raw-steps", "5"]) == 2
+    assert "must be a multiple of env.num_envs=24" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_bench_brax_runs_both_trainers_on_the_same_settings(capsys):
     """``--brax``: brax's SAC and ours train the same env; each side's rate comes from its own evals."""
