@@ -195,7 +195,12 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_parser(sub)
 
     plot = sub.add_parser("plot", help="learning curves (mean +/- std over seeds) of run directories")
-    plot.add_argument("runs", nargs="+", metavar="RUN_DIR", help="directories written by `mjxrl train`")
+    plot.add_argument(
+        "runs",
+        nargs="+",
+        metavar="RUN_DIR",
+        help="directories written by `mjxrl train`, `mjxrl sweep` or `mjxrl offline` (x axis: epochs)",
+    )
     plot.add_argument(
         "--metric",
         default="return_mean",

@@ -1,14 +1,15 @@
-"""Results of ``mjxrl train`` run directories: learning curves and the thesis' chapter-4 tables.
+"""Results of run directories: learning curves and the thesis' chapter-4 tables.
 
 A *run* is one run directory (``config.json``, ``eval.csv``, ``train.csv``; one row per seed per
-evaluation/chunk). Runs are grouped by (env, algo, sweep point): the sweep point is the set of
-config values that differ between runs of the same env and algo (seeds, run length and logging
-knobs are not part of it), so ``mjxrl train --algo td3 --set algo.explore_sigma=0.2`` and the
-default td3 run become two curves, while two run directories of one config with different
-``train.seed`` pool their seeds into one.
+evaluation/chunk), of ``mjxrl train`` (x axis: ``env_steps``) or of ``mjxrl offline`` (x axis:
+``epoch``; curves only, the tables are chapter 4's online ones). Runs are grouped by (env, algo,
+sweep point): the sweep point is the set of config values that differ between runs of the same env
+and algo (seeds, run length and logging knobs are not part of it), so ``mjxrl train --algo td3
+--set algo.explore_sigma=0.2`` and the default td3 run become two curves, while two run
+directories of one config with different ``train.seed`` pool their seeds into one.
 
-Everything is aggregated over seeds at each ``env_steps``: ``mean`` and ``std`` (population std,
-ddof=0, as the progress line prints) over the seeds that have a finite value at that step.
+Everything is aggregated over seeds at each ``env_steps`` (or ``epoch``): ``mean`` and ``std``
+(population std, ddof=0, as the progress line prints) over the seeds that have a finite value there.
 
 * efficiency table (thesis Table 4.1): the first ``env_steps`` at which the mean-over-seeds curve
   reaches ``threshold`` (``>=``), and the same per seed;
@@ -51,8 +52,20 @@ NOT_SWEEP_KEYS = frozenset(
         "train.tensorboard",
         "train.devices",
         "train.checkpoint_interval",
+        # mjxrl offline's run fields (config.json "offline" section)
+        "offline.seed",
+        "offline.seeds",
+        "offline.epochs",
+        "offline.eval_interval_epochs",
+        "offline.eval_episodes",
+        "offline.score_evals",
+        "offline.out",
     }
 )
+
+#: The x column of a run's CSV files: env steps (mjxrl train) or epochs (mjxrl offline).
+X_COLUMNS = ("env_steps", "epoch")
+X_LABELS = {"env_steps": "env steps", "epoch": "epochs"}
 
 #: Default ``--at`` of the early table: the thesis' early comparison point.
 EARLY_AT = 100_000
@@ -84,6 +97,14 @@ class Run:
     def algo(self) -> str:
         return str(self.config.get("algo", {}).get("name", "?"))
 
+    @property
+    def x(self) -> str:
+        """The x column: ``env_steps`` (online runs) or ``epoch`` (offline runs)."""
+        for t in (self.eval, self.train):
+            if t is not None:
+                return "env_steps" if "env_steps" in t else "epoch"
+        return "env_steps"
+
     def table(self, source: str) -> dict[str, np.ndarray]:
         """The columns of ``eval`` or ``train``; ResultsError naming the missing file otherwise."""
         data = self.eval if source == "eval" else self.train
@@ -104,8 +125,8 @@ def read_csv(path: str, skip: Sequence[str] = ()) -> dict[str, np.ndarray]:
     if not rows or not rows[0]:
         raise ResultsError(f"{path} is empty (no header row)")
     header = [h.strip() for h in rows[0]]
-    for required in ("seed", "env_steps"):
-        if required not in header:
+    for required in ("seed", "env_steps or epoch"):
+        if not any(c in header for c in required.split(" or ")):
             raise ResultsError(
                 f"{path} is not an mjxrl run file: its header has no {required!r} column "
                 f"(header: {', '.join(header)})"
@@ -208,7 +229,7 @@ def metric_source(runs: Sequence[Run], metric: str) -> str:
                     f"run directory {r.path} has no {EVAL_FILE}, and {metric!r} is not a column of its "
                     f"{TRAIN_FILE}"
                 )
-            cols = sorted({c for t in (r.eval, r.train) if t for c in t} - {"seed", "env_steps"})
+            cols = sorted({c for t in (r.eval, r.train) if t for c in t} - {"seed", *X_COLUMNS})
             raise ResultsError(
                 f"metric {metric!r} is not a column of {' or '.join(files)} in {r.path}; "
                 f"available: {', '.join(cols)}"
@@ -290,7 +311,8 @@ def group_runs(runs: Sequence[Run]) -> list[Group]:
 
 @dataclass
 class Curve:
-    """A metric over env steps: per-seed values [S, T] (nan where a seed has none) and their stats."""
+    """A metric over env steps (or epochs): per-seed values [S, T] (nan where a seed has none) and
+    their stats."""
 
     label: str
     env: str
@@ -299,6 +321,7 @@ class Curve:
     steps: np.ndarray  # [T]
     values: np.ndarray  # [S, T]
     seeds: list[tuple[int, float]]
+    x: str = "env_steps"  # what ``steps`` counts (X_COLUMNS)
 
     @property
     def n(self) -> np.ndarray:
@@ -322,36 +345,45 @@ def _nan_stat(fn, values: np.ndarray) -> np.ndarray:
 
 
 def curve(group: Group, metric: str, source: str) -> Curve:
-    """Per-seed values of ``metric`` on the union of the group's env_steps (last row wins on repeats)."""
+    """Per-seed values of ``metric`` on the union of the group's env_steps or epochs (last row wins on
+    repeats)."""
     per_seed: list[dict[float, float]] = []
+    x = group.runs[0].x
     for r in group.runs:
         t = r.table(source)
         if metric not in t:
             raise ResultsError(f"metric {metric!r} is not a column of {r.path}/{source}.csv")
         for s in _unique(t["seed"]):
             rows = t["seed"] == s
-            per_seed.append(dict(zip(t["env_steps"][rows].tolist(), t[metric][rows].tolist())))
+            per_seed.append(dict(zip(t[x][rows].tolist(), t[metric][rows].tolist())))
     steps = np.array(sorted({k for d in per_seed for k in d if math.isfinite(k)}), dtype=np.float64)
     values = np.array([[d.get(k, np.nan) for k in steps] for d in per_seed], dtype=np.float64)
     values = values.reshape(len(per_seed), len(steps))
-    return Curve(group.label, group.env, group.algo, metric, steps, values, group.seeds(source))
+    return Curve(group.label, group.env, group.algo, metric, steps, values, group.seeds(source), x)
 
 
 def curves(runs: Sequence[Run], metric: str, source: str | None = None) -> list[Curve]:
     """One curve per (env, algo, sweep point) group of ``runs`` (``source``: eval, train or auto)."""
+    if len({r.x for r in runs}) > 1:
+        online = [r.path for r in runs if r.x == "env_steps"]
+        offline = [r.path for r in runs if r.x == "epoch"]
+        raise ResultsError(
+            "cannot put online runs (x: env steps; e.g. "
+            f"{online[0]}) and offline runs (x: epochs; e.g. {offline[0]}) on one axis: pass one kind"
+        )
     if source is None:
         source = metric_source(runs, metric)
     else:
         for r in runs:
             if metric not in r.table(source):
-                cols = sorted(set(r.table(source)) - {"seed", "env_steps"})
+                cols = sorted(set(r.table(source)) - {"seed", *X_COLUMNS})
                 raise ResultsError(
                     f"metric {metric!r} is not a column of {os.path.join(r.path, source + '.csv')}; "
                     f"available: {', '.join(cols)}"
                 )
     name = EVAL_FILE if source == "eval" else TRAIN_FILE
     for r in runs:
-        if not len(r.table(source)["env_steps"]):
+        if not len(r.table(source)[r.x]):
             raise ResultsError(
                 f"{name} of run directory {r.path} has no rows yet (no evaluation/chunk logged)"
             )
@@ -548,6 +580,13 @@ def make_table(
     metric: str = "return_mean",
 ) -> Table:
     """The table ``kind`` (early, late or efficiency) of ``runs``."""
+    offline = [r.path for r in runs if r.x == "epoch"]
+    if offline:
+        raise ResultsError(
+            f"{offline[0]} is an `mjxrl offline` run: the tables are chapter 4's online comparisons at "
+            "env steps; an offline run's protocol score (thesis 5.3.2) is its score.json, and "
+            "`mjxrl reproduce report` writes chapter 5's tables"
+        )
     if kind == "efficiency":
         if threshold is None:
             raise ResultsError("--kind efficiency needs --threshold (the return to reach, e.g. 3000)")
@@ -716,7 +755,7 @@ def plot(
                 )
             ax.xaxis.set_major_formatter(EngFormatter(sep=""))
             ax.grid(alpha=0.3)
-            ax.set_xlabel("env steps")
+            ax.set_xlabel(X_LABELS[cs[0].x] if cs else "env steps")
             ax.set_ylabel(LABELS.get(metric, metric))
             if i == 0:
                 ax.set_title(env)

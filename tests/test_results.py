@@ -216,3 +216,37 @@ def test_progress_eta_of_a_resumed_run_counts_this_sessions_steps():
     p0.start = time.time() - 10.0
     p0.chunk(100, 20.0)
     assert "ETA 0:01:40" in fresh.getvalue()
+
+
+def write_offline_run(path, algo, first_epoch, returns):
+    """An `mjxrl offline` run directory, written by its own OfflineWriter: evaluations every epoch
+    from ``first_epoch`` (BAIL: after its envelope phase), seed s's return ``returns(s, epoch)``."""
+    from mjxrl.offline.loop import OfflineWriter
+
+    path.mkdir(parents=True)
+    config = {"algo": {"name": algo}, "env": {"name": "hopper"}, "offline": {"seed": 0, "seeds": 2}}
+    writer = OfflineWriter(str(path), config, [0, 1])
+    for epoch in range(first_epoch, 11):
+        ret = np.array([[returns(s, epoch)] * 3 for s in (0, 1)])
+        writer.eval_rows(float(epoch), 10 * epoch, {"returns": ret, "lengths": np.ones((2, 3))})
+        writer.train_rows(float(epoch), 10 * epoch, {"policy_loss": np.array([1.0, 2.0])}, 100.0)
+    writer.close()
+    return path
+
+
+def test_offline_runs_plot_over_epochs_and_are_kept_apart_from_online_ones(two_algos, tmp_path, capsys):
+    bail = write_offline_run(tmp_path / "bail", "bail", 5, lambda s, e: 100.0 * e + s)
+    bc = write_offline_run(tmp_path / "bc", "bc", 1, lambda s, e: 10.0 * e)
+    by_algo = {c.algo: c for c in results.curves(results.load_runs([str(bail), str(bc)]), "return_mean")}
+    assert by_algo["bail"].x == "epoch" and by_algo["bail"].steps.tolist() == [5, 6, 7, 8, 9, 10]
+    np.testing.assert_allclose(by_algo["bail"].mean, [100.0 * e + 0.5 for e in range(5, 11)])
+    assert by_algo["bc"].steps.tolist() == list(range(1, 11))
+    out = tmp_path / "offline.svg"
+    assert main(["plot", str(bail), str(bc), "--metric", "return_mean,policy_loss", "--out", str(out)]) == 0
+    svg = out.read_text()  # matplotlib writes each text as a comment beside its glyph paths
+    assert svg.count("<!-- epochs -->") == 2 and "<!-- env steps -->" not in svg  # both panels' x axis
+    capsys.readouterr()
+    assert main(["plot", str(bail), two_algos[0], "--out", str(tmp_path / "mixed.png")]) == 2
+    assert "cannot put online runs" in capsys.readouterr().err
+    assert main(["table", str(bail), "--kind", "late"]) == 2
+    assert "is an `mjxrl offline` run" in capsys.readouterr().err
