@@ -370,6 +370,7 @@ def test_loop_writes_eval_csv_and_the_protocol_score(bail_run):
     assert min(float(r["epoch"]) for r in rows) == 10.5
     lines = open(f"{result.out_dir}/progress.txt").read().splitlines()
     assert sum("no eval: the policy trains from epoch 10.25" in line for line in lines) == 20
+    assert "| envelope loss " in lines[1] and "| val loss " in lines[-22]  # validated once per epoch
     assert sum("eval return" in line for line in lines) == 20 and "score" in lines[-1]
     per_seed = []
     for seed in (0, 1):

@@ -343,9 +343,14 @@ def run_offline(
             if updates < policy_start and i < sched.num_evals - 1:  # the policy is untrained
                 if writer:
                     writer.train_rows(epoch, updates, row, ups)
+                losses = "".join(  # BAIL's envelope: training and validation loss, mean over seeds
+                    f" | {k.replace('_', ' ')} {np.nanmean(row[k]):.4g}"
+                    for k in ("envelope_loss", "val_loss")
+                    if k in row and np.isfinite(row[k]).any()
+                )
                 say(
                     f"epoch {epoch:7.2f}/{cfg.epochs:g} | {updates:>9,} updates | {ups:,.0f} updates/s "
-                    f"(all seeds) | no eval: the policy trains from epoch "
+                    f"(all seeds){losses} | no eval: the policy trains from epoch "
                     f"{sched.epoch(policy_start):g} | elapsed {_hms(time.time() - start)}"
                 )
                 continue
