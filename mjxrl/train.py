@@ -270,7 +270,8 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
     Runs ``train.eval_episodes`` episodes of the deterministic policy and ``train.qbias_episodes``
     episodes of the policy the REDQ code evaluates the bias of (``algo.policy_sample``: a sample of
     the stochastic policy for SAC-type learners) side by side in one batch, for the full time limit;
-    a terminated or non-finite episode stops accumulating. Returns ``returns``/``lengths`` [E] of the
+    a terminated or non-finite episode stops accumulating, and the rollout stops when every episode
+    has. Returns ``returns``/``lengths`` [E] of the
     deterministic episodes and the normalised bias of the REDQ code ("as defined by the REDQ
     authors", thesis section 4.4.3), from the first ``train.qbias_cutoff`` steps of each Q-bias
     episode: at each visited (s_t, a_t), ``(Q(s_t, a_t) - G_t) / max(|G_t|, 10)`` with the learner's
@@ -292,23 +293,42 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
             extra = jax.vmap(env.reset)(jax.random.split(jax.random.fold_in(key, 1), bias_episodes))
             state = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), state, extra)
 
-        def body(carry, k):
-            state, alive = carry
+        def step(state, alive, k):
             action = c.algo.act(learner, state.obs[:episodes])
-            q = entropy = None  # [B] each, for the Q-bias episodes
-            if bias_episodes:
+            rec = {}  # this step's per-episode records
+            if bias_episodes:  # q and alpha log pi of the Q-bias episodes, [B] each
                 obs = state.obs[episodes:]
-                sampled, entropy = c.algo.policy_sample(learner, obs, k)
-                q = c.algo.q_value(learner, obs, sampled)
+                sampled, rec["entropy"] = c.algo.policy_sample(learner, obs, k)
+                rec["q"] = c.algo.q_value(learner, obs, sampled)
                 action = jnp.concatenate([action, sampled])
             nxt = jax.vmap(env.step)(state, action)
             finite = jnp.isfinite(nxt.reward) & jnp.all(jnp.isfinite(nxt.obs), axis=-1)
-            reward = jnp.where(alive & finite, nxt.reward, 0.0)
-            return (nxt, alive & finite & (nxt.done == 0)), (reward, alive, q, entropy)
+            rec.update(reward=jnp.where(alive & finite, nxt.reward, 0.0), alive=alive)
+            return nxt, alive & finite & (nxt.done == 0), rec
 
-        init = (state, jnp.ones(episodes + bias_episodes, bool))
+        # A while loop, not a scan over the time limit: it stops once every episode has ended (the
+        # records past that stay 0 / not alive, exactly what the remaining steps would record).
+        alive0 = jnp.ones(episodes + bias_episodes, bool)
         keys = jax.random.split(jax.random.fold_in(key, 2), horizon)
-        _, (rewards, alive, q, entropy) = jax.lax.scan(body, init, keys)  # each [T, E + B]
+        records = {
+            "reward": jnp.zeros((horizon, alive0.size)),
+            "alive": jnp.zeros((horizon, alive0.size), bool),
+        }
+        if bias_episodes:
+            records.update(q=jnp.zeros((horizon, bias_episodes)), entropy=jnp.zeros((horizon, bias_episodes)))
+
+        def cond(carry):
+            t, _, alive, _ = carry
+            return (t < horizon) & jnp.any(alive)
+
+        def body(carry):
+            t, state, alive, records = carry
+            state, alive_next, rec = step(state, alive, keys[t])
+            records = jax.tree.map(lambda buf, x: buf.at[t].set(x), records, rec)
+            return t + 1, state, alive_next, records
+
+        _, _, _, records = jax.lax.while_loop(cond, body, (jnp.int32(0), state, alive0, records))
+        rewards, alive = records["reward"], records["alive"]  # each [T, E + B]
         out = {
             "returns": jnp.sum(rewards[:, :episodes], axis=0),
             "lengths": jnp.sum(alive[:, :episodes], axis=0, dtype=jnp.int32),
@@ -317,7 +337,7 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
             nan = jnp.full((), jnp.nan, jnp.float32)
             return {**out, "q_bias_mean": nan, "q_bias_std": nan}
         bias_mean, bias_std = normalised_q_bias(
-            q, rewards[:, episodes:], entropy, alive[:, episodes:], gamma, cutoff
+            records["q"], rewards[:, episodes:], records["entropy"], alive[:, episodes:], gamma, cutoff
         )
         return {**out, "q_bias_mean": bias_mean, "q_bias_std": bias_std}
 

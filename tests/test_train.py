@@ -238,3 +238,57 @@ def test_shared_next_obs_trains_as_stored_rows(tmp_path):
         train.ObsRingOverflowError, match="shared observation ring of seed 0, seed 1 overflowed"
     ):
         train.run(cfg)
+
+
+class _EndsAfter:
+    """An env wrapper whose episodes terminate after ``end`` steps; counts its (traced) step calls
+    as they run on the host, so a test sees how many steps an evaluation really took."""
+
+    def __init__(self, env, end):
+        self.env, self.end, self.calls = env, end, 0
+
+    def _count(self):
+        self.calls += 1
+
+    def reset(self, key):
+        s = self.env.reset(key)
+        return s.replace(info={**s.info, "t": jnp.zeros((), jnp.int32)})
+
+    def step(self, state, action):
+        jax.debug.callback(self._count)
+        nxt = self.env.step(state, action)
+        t = state.info["t"] + 1
+        return nxt.replace(done=(t >= self.end).astype(jnp.float32), info={**nxt.info, "t": t})
+
+
+def test_evaluation_stops_when_every_episode_has_ended():
+    """Episodes that all end at step 7 of the 50-step time limit: the evaluation steps 7 times, not
+    50, and reports the same returns as the full-length rollout would (7 rewards each)."""
+    cfg = config.resolve("point", "sac", sets=["algo.hidden_sizes=[16]", "train.eval_episodes=3"])
+    c = train.build(cfg)
+    learner = c.algo.init(jax.random.PRNGKey(0), jnp.zeros(4), jnp.zeros(2))
+    key = jax.random.PRNGKey(5)
+    for qbias in (0, 2):
+        wrapped = _EndsAfter(c.env, 7)
+        cq = c._replace(
+            env=wrapped,
+            cfg=config.resolve(
+                "point",
+                "sac",
+                sets=["algo.hidden_sizes=[16]", "train.eval_episodes=3", f"train.qbias_episodes={qbias}"],
+            ),
+        )
+        out = jax.device_get(jax.jit(train.make_evaluate(cq))(learner, key))
+        assert out["lengths"].tolist() == [7, 7, 7]
+        assert 7 <= wrapped.calls <= 7 * (3 + qbias) < c.train_env.episode_length  # not the time limit
+        assert np.isfinite(out["q_bias_mean"]) == (qbias > 0)
+
+    def rewards(key):  # the same deterministic episodes, stepped by hand for 7 steps
+        state = jax.vmap(c.env.reset)(jax.random.split(key, 3))
+        total = jnp.zeros(3)
+        for _ in range(7):
+            state = jax.vmap(c.env.step)(state, c.algo.act(learner, state.obs))
+            total = total + state.reward
+        return total
+
+    np.testing.assert_allclose(out["returns"], jax.jit(rewards)(key), rtol=1e-5)
