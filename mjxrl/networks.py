@@ -34,6 +34,8 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array, late: jax.Array | None = None) -> jax.Array:
         init = KERNEL_INITS[self.weight_init]
+        if late is not None and not 0 <= self.late_layer < len(self.hidden_sizes):
+            raise ValueError(f"late_layer={self.late_layer}: valid 0..{len(self.hidden_sizes) - 1}")
         for i, h in enumerate(self.hidden_sizes):
             if late is not None and i == self.late_layer:
                 x = jnp.concatenate([x, late], axis=-1)

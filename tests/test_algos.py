@@ -577,5 +577,7 @@ def test_critic_action_layer_feeds_the_action_to_the_second_layer():
     ls = algos.make(bcq.algo, SPACE).init(jax.random.PRNGKey(0), jnp.zeros(OBS), jnp.zeros(ACT))
     first = jax.tree.leaves(ls.critic["params"]["VmapMLP_0"]["Dense_0"])
     assert any(leaf.shape[-2:] == (OBS, bcq.algo.hidden_sizes[0]) for leaf in first)
+    with pytest.raises(ValueError, match="late_layer=2: valid 0..1"):  # never a silently dropped action
+        CriticEnsemble((8, 6), num_critics=2, action_layer=2).init(jax.random.PRNGKey(1), s, a)
     with pytest.raises(config.ConfigError, match="valid: 0..1"):
         config.resolve("point", "ddpg", sets=["algo.hidden_sizes=[16,16]", "algo.critic_action_layer=2"])
