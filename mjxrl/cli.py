@@ -637,14 +637,18 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _raw_only_intervals(num_envs: int, keep: str = "") -> list[str]:
+    """Sets for a bench that runs no training loop: the loop's intervals only have to stay valid
+    multiples of ``num_envs``, so they become ``num_envs`` (except the keys named in ``keep``)."""
+    keys = ("log_interval", "eval_interval", "num_env_steps")
+    return [f"train.{k}={num_envs}" for k in keys if f"train.{k}" not in keep]
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench
 
     user_keys = " ".join(args.set)
-    extra = []
-    if args.no_train and args.num_envs:  # no loop runs: its intervals need only be multiples of num_envs
-        keys = ("log_interval", "eval_interval", "num_env_steps")
-        extra = [f"train.{k}={args.num_envs}" for k in keys if f"train.{k}" not in user_keys]
+    extra = _raw_only_intervals(args.num_envs, keep=user_keys) if args.no_train and args.num_envs else []
     base = _resolve(args, extra)
     # Time chunks with updates running: start-up shorter than one chunk unless the user set it.
     if "algo.warmup_steps" not in user_keys:
@@ -668,9 +672,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if not batches or min(batches) < 1:
             raise ConfigError(f"--batches {args.batches!r}: give positive integers, e.g. 1,16,256,4096")
         for b in batches:  # one process, so a later batch's failure keeps the earlier lines
-            # No training here: the loop's intervals only have to stay valid multiples of the batch.
-            sets = [f"train.{k}={b}" for k in ("log_interval", "eval_interval", "num_env_steps")]
-            one = _resolve(args, [*extra, "train.num_seeds=1", f"env.num_envs={b}", *sets])
+            sets = ["train.num_seeds=1", f"env.num_envs={b}", *_raw_only_intervals(b)]
+            one = _resolve(args, [*extra, *sets])
             print(json.dumps(bench_one(one, args.raw_steps, 0, skip_train=True)), flush=True)
         return 0
     if args.presets:

@@ -268,17 +268,16 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
     """Per-seed evaluation ``(learner, key) -> dict``: returns and the Q-bias diagnostics.
 
     Runs ``train.eval_episodes`` episodes of the deterministic policy and ``train.qbias_episodes``
-    episodes of the policy the REDQ code evaluates the bias of (``algo.policy_sample``: a sample of
-    the stochastic policy for SAC-type learners) side by side in one batch, for the full time limit;
-    a terminated or non-finite episode stops accumulating, and the rollout stops when every episode
-    has. Returns ``returns``/``lengths`` [E] of the
-    deterministic episodes and the normalised bias of the REDQ code ("as defined by the REDQ
-    authors", thesis section 4.4.3), from the first ``train.qbias_cutoff`` steps of each Q-bias
-    episode: at each visited (s_t, a_t), ``(Q(s_t, a_t) - G_t) / max(|G_t|, 10)`` with the learner's
-    ``q_value`` (the mean of all its estimates) and the discounted return with entropy
-    ``G_t = r_t + gamma (G_{t+1} - alpha log pi(a_{t+1}|s_{t+1}))`` (no bootstrap at the episode's
-    end); ``q_bias_mean`` and ``q_bias_std`` are its mean and (population) std over those pairs,
-    nan when ``qbias_episodes`` is 0. See docs/algorithms/aqe.md.
+    episodes of the policy the REDQ code evaluates the bias of (``algo.policy_sample``: a sample of the
+    stochastic policy for SAC-type learners) side by side in one batch, up to the time limit; a
+    terminated or non-finite episode stops accumulating, and the rollout ends once every episode has (a
+    while loop). Returns ``returns``/``lengths`` [E] of the deterministic episodes and the normalised
+    bias of the REDQ code ("as defined by the REDQ authors", thesis section 4.4.3), from the first
+    ``train.qbias_cutoff`` steps of each Q-bias episode: at each visited (s_t, a_t), ``(Q(s_t, a_t) -
+    G_t) / max(|G_t|, 10)`` with the learner's ``q_value`` (the mean of all its estimates) and the
+    discounted return with entropy ``G_t = r_t + gamma (G_{t+1} - alpha log pi(a_{t+1}|s_{t+1}))`` (no
+    bootstrap at the episode's end); ``q_bias_mean`` and ``q_bias_std`` are its mean and (population)
+    std over those pairs, nan when ``qbias_episodes`` is 0. See docs/algorithms/aqe.md.
     """
     episodes = c.cfg.train.eval_episodes
     bias_episodes = c.cfg.train.qbias_episodes

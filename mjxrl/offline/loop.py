@@ -340,17 +340,18 @@ def run_offline(
             ups = sched.updates_per_eval * cfg.seeds / max(time.perf_counter() - t0, 1e-9)
             updates = (i + 1) * sched.updates_per_eval
             epoch = sched.epoch(updates)
+            if writer:
+                writer.train_rows(epoch, updates, row, ups)
+            head = f"epoch {epoch:7.2f}/{cfg.epochs:g} | {updates:>9,} updates | {ups:,.0f} updates/s"
+            head += " (all seeds)"
             if updates < policy_start and i < sched.num_evals - 1:  # the policy is untrained
-                if writer:
-                    writer.train_rows(epoch, updates, row, ups)
                 losses = "".join(  # BAIL's envelope: training and validation loss, mean over seeds
                     f" | {k.replace('_', ' ')} {np.nanmean(row[k]):.4g}"
                     for k in ("envelope_loss", "val_loss")
                     if k in row and np.isfinite(row[k]).any()
                 )
                 say(
-                    f"epoch {epoch:7.2f}/{cfg.epochs:g} | {updates:>9,} updates | {ups:,.0f} updates/s "
-                    f"(all seeds){losses} | no eval: the policy trains from epoch "
+                    f"{head}{losses} | no eval: the policy trains from epoch "
                     f"{sched.epoch(policy_start):g} | elapsed {_hms(time.time() - start)}"
                 )
                 continue
@@ -360,14 +361,12 @@ def run_offline(
             result = jax.device_get(evaluate(state.learner, keys))
             evals.append({"epoch": epoch, "updates": updates, **result})
             if writer:
-                writer.train_rows(epoch, updates, row, ups)
                 writer.eval_rows(epoch, updates, result)
             means = np.asarray(result["returns"]).mean(axis=1)
             elapsed = time.time() - start
             eta = (time.time() - evaluated_since) / len(evals) * (sched.num_evals - i - 1)
             say(
-                f"epoch {epoch:7.2f}/{cfg.epochs:g} | {updates:>9,} updates | {ups:,.0f} updates/s "
-                f"(all seeds) | eval return {means.mean():.1f} ± {means.std():.1f} (over seeds) | "
+                f"{head} | eval return {means.mean():.1f} ± {means.std():.1f} (over seeds) | "
                 f"elapsed {_hms(elapsed)} ETA {_hms(eta)}"
             )
         eval_means = np.stack([np.asarray(e["returns"]).mean(axis=1) for e in evals], axis=1)  # [S, N]
