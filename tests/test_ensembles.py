@@ -6,8 +6,11 @@ import numpy as np
 import pytest
 
 from mjxrl import config, losses, train
+from mjxrl.algos import ActionSpace
+from mjxrl.algos import make as make_algo
 from mjxrl.algos.actor_critic import make_target_reduction
 from mjxrl.networks import CriticEnsemble
+from mjxrl.types import Sample, Transition
 
 Q = jnp.array([[3.0, -1.0, 2.0, 7.0, 0.0, 5.0], [1.0, 1.0, 4.0, -2.0, 6.0, 0.5]])  # [B=2, N*h=6]
 
@@ -246,3 +249,152 @@ def test_theorem_4_1_monte_carlo():
         assert z[(n, k_lo)][0] < z[(n, k_hi)][0]  # 2. monotone in K
     assert z[(11, 5)][0] < z[(10, 5)][0]  # 3. more critics, lower bias for a fixed K
     assert z[(10, 1)][0] < -0.1  # 4. a negative bias for small K and large N
+
+
+# One update of each ensemble learner, recomputed by hand in numpy (float64): the next action, every
+# member's heads from its own slice of the vmapped parameters (so the member-major column order is
+# checked too), the target reduction, the critic loss with importance weights, td_abs, the actor
+# loss on the ensemble mean and the per-critic-update target move.
+ENSEMBLES = {
+    "aqe": ["algo.num_critics=3", "algo.critic_heads=2", "algo.keep_k=4"],
+    "redq": ["algo.num_critics=4", "algo.redq_m=2"],
+    "tqc": ["algo.num_critics=2", "algo.critic_heads=5", "algo.tqc_drop=2"],
+}
+OBS_DIM, ACT_DIM, BATCH = 4, 2, 16
+
+
+def _np_mlp(layers, x):
+    """ReLU MLP from a list of (kernel, bias) numpy pairs (the last layer linear)."""
+    for i, (w, b) in enumerate(layers):
+        x = x @ w + b
+        if i < len(layers) - 1:
+            x = np.maximum(x, 0.0)
+    return x
+
+
+def _np_layers(tree, member=None):
+    """(kernel, bias) pairs of an MLP's Dense_0, Dense_1, ... (of one ensemble member if given)."""
+    names = sorted(tree, key=lambda n: int(n.split("_")[1]))
+
+    def pick(a):
+        return np.asarray(a if member is None else a[member], np.float64)
+
+    return [(pick(tree[n]["kernel"]), pick(tree[n]["bias"])) for n in names]
+
+
+def _np_heads(cfg, critic, obs, action):
+    """[B, N*h]: member i's heads in columns i*h .. i*h + h - 1, each member from its own parameters."""
+    mlp = critic["params"]["VmapMLP_0"]
+    x = np.concatenate([obs, action], axis=-1)
+    return np.concatenate([_np_mlp(_np_layers(mlp, i), x) for i in range(cfg.num_critics)], axis=-1)
+
+
+def _np_sac_action(actor, obs, key):
+    """SAC's tanh-Gaussian sample a = tanh(mu + sigma z), z = normal(key), and log pi(a|s)."""
+    out = _np_mlp(_np_layers(actor["params"]["MLP_0"]), obs)
+    mu, log_std = out[:, :ACT_DIM], np.clip(out[:, ACT_DIM:], -20.0, 2.0)
+    z = np.asarray(jax.random.normal(key, (obs.shape[0], ACT_DIM)), np.float64)
+    u = mu + np.exp(log_std) * z
+    gauss = -0.5 * z**2 - log_std - 0.5 * np.log(2 * np.pi)
+    return np.tanh(u), np.sum(gauss - np.log(1.0 - np.tanh(u) ** 2), axis=-1)
+
+
+def _np_quantile_loss(atoms, target, weights):
+    """TQC eq. 10 written as loops: for each sample, critic n and quantile m, the mean over target
+    atoms of |tau_m - 1{u < 0}| Huber(u), u = y - theta_m; summed over n and m, weighted mean over B."""
+    batch, n_critics, n_atoms = atoms.shape
+    per_sample = np.zeros(batch)
+    for b in range(batch):
+        for n in range(n_critics):
+            for m in range(n_atoms):
+                tau = (2 * m + 1) / (2 * n_atoms)
+                u = target[b] - atoms[b, n, m]
+                huber = np.where(np.abs(u) <= 1.0, 0.5 * u**2, np.abs(u) - 0.5)
+                per_sample[b] += np.mean(np.abs(tau - (u < 0)) * huber)
+    return np.mean(weights * per_sample)
+
+
+def _ensemble_case(name):
+    sets = ["algo.hidden_sizes=[16]", "algo.critic_hidden_sizes=[16]", "algo.init_alpha=0.5", "algo.tau=0.25"]
+    cfg = config.resolve("point", name, sets=[*sets, *ENSEMBLES[name]]).algo
+    algo = make_algo(cfg, ActionSpace(low=-jnp.ones(ACT_DIM), high=jnp.ones(ACT_DIM)))
+    ls = algo.init(jax.random.PRNGKey(0), jnp.zeros(OBS_DIM), jnp.zeros(ACT_DIM))
+    rng = np.random.default_rng(1)  # targets apart from the online critics, so that "which net" shows
+    noisy = lambda x: jnp.asarray(x + 0.1 * rng.standard_normal(x.shape), x.dtype)  # noqa: E731
+    ls = ls._replace(critic_target=jax.tree.map(noisy, ls.critic_target))
+    k = jax.random.split(jax.random.PRNGKey(7), 4)
+    batch = Transition(
+        obs=jax.random.normal(k[0], (BATCH, OBS_DIM)),
+        action=jax.random.uniform(k[1], (BATCH, ACT_DIM), minval=-1.0, maxval=1.0),
+        reward=jax.random.normal(k[2], (BATCH,)),
+        next_obs=jax.random.normal(k[3], (BATCH, OBS_DIM)),
+        discount=jnp.asarray(np.arange(BATCH) % 4 != 0, jnp.float32),  # every 4th row terminated
+    )
+    weights = jnp.linspace(0.5, 1.5, BATCH)  # PER-style importance weights
+    sample = Sample(batch, jnp.arange(BATCH, dtype=jnp.int32), weights)
+    return cfg, ls, jax.jit(algo.update), sample
+
+
+def _np_target(cfg, ls, sample, key):
+    """r + gamma d (reduce(Q'(s', a')) - alpha log pi(a'|s')): [B], or [B, kept atoms] for TQC."""
+    b = jax.tree.map(lambda x: np.asarray(x, np.float64), sample.batch)
+    key_target = jax.random.split(key)[0]
+    a_next, logp = _np_sac_action(ls.actor, b.next_obs, key_target)
+    q = _np_heads(cfg, ls.critic_target, b.next_obs, a_next)
+    if cfg.target_reduction == "keep_k":
+        v = np.sort(q, axis=-1)[:, : int(cfg.keep_k)].mean(-1)
+    elif cfg.target_reduction == "redq":
+        subset_key = jax.random.fold_in(key_target, 1)
+        mask = np.asarray(losses.random_subset_mask(subset_key, cfg.num_critics, cfg.redq_m))
+        v = q[:, mask].min(-1)  # h = 1: one column per member
+    else:  # tqc: pool all atoms, sort, drop the d*N largest
+        v = np.sort(q, axis=-1)[:, : cfg.num_critics * (cfg.critic_heads - cfg.tqc_drop)]
+    entropy = 0.5 * logp  # alpha = init_alpha
+    if v.ndim == 2:
+        return b.reward[:, None] + cfg.gamma * b.discount[:, None] * (v - entropy[:, None])
+    return b.reward + cfg.gamma * b.discount * (v - entropy)
+
+
+@pytest.mark.parametrize("name", list(ENSEMBLES))
+def test_ensemble_update_matches_the_update_written_out(name):
+    cfg, ls, update, sample = _ensemble_case(name)
+    key = jax.random.PRNGKey(11)
+    new, metrics, td_abs = update(ls, sample, key, jnp.asarray(True))
+    y = _np_target(cfg, ls, sample, key)
+    np.testing.assert_allclose(float(metrics["target_mean"]), y.mean(), rtol=2e-5, atol=2e-6)
+    b = jax.tree.map(lambda x: np.asarray(x, np.float64), sample.batch)
+    w = np.asarray(sample.weights, np.float64)
+    q = _np_heads(cfg, ls.critic, b.obs, b.action)  # online, before the step
+    if name == "tqc":
+        atoms = q.reshape(BATCH, cfg.num_critics, cfg.critic_heads)
+        want_loss, want_td = _np_quantile_loss(atoms, y, w), np.abs(y.mean(-1) - atoms.mean((1, 2)))
+    else:  # sum over the N*h estimates of each one's weighted mean squared TD error
+        err = q - y[:, None]
+        want_loss, want_td = np.sum(np.mean(w[:, None] * err**2, axis=0)), np.mean(np.abs(err), -1)
+    np.testing.assert_allclose(float(metrics["critic_loss"]), want_loss, rtol=2e-5)
+    np.testing.assert_allclose(np.asarray(td_abs), want_td, rtol=2e-5, atol=1e-6)
+    # Targets move after the critic update (every_update), toward the updated critic.
+    want = jax.tree.map(lambda t, o: 0.75 * t + 0.25 * o, ls.critic_target, new.critic)
+    for got, exp in zip(jax.tree.leaves(new.critic_target), jax.tree.leaves(want), strict=True):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(exp), rtol=1e-5, atol=1e-6)
+    # Actor loss: alpha log pi(a|s) - mean of all estimates of the UPDATED critics, a from key_actor.
+    a, logp = _np_sac_action(ls.actor, b.obs, jax.random.split(key)[1])
+    q_pi = _np_heads(cfg, new.critic, b.obs, a).mean(-1)
+    np.testing.assert_allclose(float(metrics["actor_loss"]), np.mean(0.5 * logp - q_pi), rtol=2e-5, atol=2e-6)
+
+
+def test_redq_target_draws_a_new_subset_each_update():
+    """Two update keys whose subsets differ give two targets, each the min over its own subset."""
+    cfg, ls, update, sample = _ensemble_case("redq")
+    subset = lambda key: tuple(  # noqa: E731
+        np.flatnonzero(losses.random_subset_mask(jax.random.fold_in(jax.random.split(key)[0], 1), 4, 2))
+    )
+    keys = [jax.random.PRNGKey(i) for i in range(20)]
+    k0 = keys[0]
+    k1 = next(k for k in keys[1:] if subset(k) != subset(k0))
+    targets = []
+    for key in (k0, k1):
+        got = float(update(ls, sample, key, jnp.asarray(False))[1]["target_mean"])
+        np.testing.assert_allclose(got, _np_target(cfg, ls, sample, key).mean(), rtol=2e-5, atol=2e-6)
+        targets.append(got)
+    assert abs(targets[0] - targets[1]) > 1e-3
