@@ -46,6 +46,9 @@ class PointConfig(TaskConfig):
     ctrl_cost_weight: float = 0.1
     # Testing aid for the NaN guard (0 = off): the physics state becomes NaN whenever |x| exceeds it.
     nan_above: float = 0.0
+    # Testing aid for termination (0 = off; the task itself never terminates): the episode
+    # terminates at a step that ends with |x| above it.
+    terminate_above: float = 0.0
 
 
 class Point(MjxEnv):
@@ -79,4 +82,9 @@ class Point(MjxEnv):
         reward_dist = -jnp.linalg.norm(data.qpos)
         reward_ctrl = -self.config.ctrl_cost_weight * jnp.sum(jnp.square(action))
         metrics = {"reward_dist": reward_dist, "reward_ctrl": reward_ctrl}
-        return self.make_state(data, self._obs(data), reward_dist + reward_ctrl, 0.0, metrics, state.info)
+        terminated = 0.0
+        if self.config.terminate_above > 0:
+            terminated = jnp.abs(data.qpos[0]) > self.config.terminate_above
+        return self.make_state(
+            data, self._obs(data), reward_dist + reward_ctrl, terminated, metrics, state.info
+        )

@@ -116,6 +116,31 @@ def test_buffer_holds_true_final_obs_at_truncation(sac_run):
     np.testing.assert_array_equal(data.discount[:size], 1.0)
 
 
+def test_buffer_stores_discount_zero_exactly_at_terminations():
+    """``discount = 1 - terminated`` in the loop: with point's termination aid (|x| > 0.3 ends an
+    episode) a stored row has discount 0 exactly when its next_obs is beyond the line, and the row
+    after it starts from a reset (zero velocity)."""
+    sets = [
+        "algo.hidden_sizes=[16]",
+        "algo.warmup_steps=0",
+        "algo.update_after=1",
+        "env.task.terminate_above=0.3",
+    ]
+    sets += ["train.num_env_steps=200", "train.log_interval=200", "train.eval_interval=200"]
+    cfg = config.resolve("point", "td3", sets=sets)
+    prog = train.compile_program(cfg)
+    state, _ = prog.chunk(prog.init(train.seed_keys(cfg)), jnp.asarray(0, jnp.int32))
+    data = jax.tree.map(lambda x: np.asarray(x[0]), state.buffer.data)
+    size = int(state.buffer.size[0])
+    assert size == 200
+    beyond = np.abs(data.next_obs[:size, 0]) > 0.3
+    np.testing.assert_array_equal(data.discount[:size], np.where(beyond, 0.0, 1.0))
+    assert 10 <= beyond.sum() <= size - 10  # both kinds of rows occur
+    ends = np.flatnonzero(beyond[: size - 1])
+    np.testing.assert_array_equal(data.obs[ends + 1][:, 2:], 0.0)  # a fresh episode starts at rest
+    assert np.all(np.abs(data.obs[ends + 1, 0]) <= 1.0)
+
+
 def test_env_step_traced_once_per_chunk():
     cfg = config.resolve("point", "td3", sets=["algo.hidden_sizes=[16,16]"])
     c = train.build(cfg)
