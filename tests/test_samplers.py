@@ -225,6 +225,9 @@ def test_exp_frequencies_follow_density():
 
 
 def test_per_in_the_loop_updates_priorities_from_td_errors():
+    """The loop hands each update's sampled indices and |TD errors| to the PER sampler: with an update
+    whose |TD error| of a sampled row i is 0.001 i + 0.01, every row ever sampled ends at priority
+    0.001 i + 0.01 + eps, every other row at the priority new rows enter with."""
     sets = [
         "algo.hidden_sizes=[16,16]",
         "algo.warmup_steps=0",
@@ -233,9 +236,21 @@ def test_per_in_the_loop_updates_priorities_from_td_errors():
     ]
     sets += ["train.num_env_steps=100", "train.eval_interval=100", "buffer.capacity=1000"]
     cfg = config.resolve("point", "sop-per", sets=sets)
-    prog = train.compile_program(cfg)
+    c = train.build(cfg)
+    real_update = c.algo.update
+
+    def update(learner, sample, key, do_actor):
+        learner, metrics, td_abs = real_update(learner, sample, key, do_actor)
+        return learner, metrics, 0.001 * sample.indices.astype(jnp.float32) + 0.01 + 0 * td_abs
+
+    prog = train.compile_program(cfg, components=c._replace(algo=c.algo._replace(update=update)))
     state, row = prog.chunk(prog.init(train.seed_keys(cfg)), jnp.asarray(0, jnp.int32))
     prio = np.asarray(state.buffer.sampler["priority"][0][:100])
-    assert np.all(prio > 0)
-    assert len(np.unique(prio)) > 50  # sampled rows carry their own |TD error| + eps now
+    eps = cfg.buffer.per_eps
+    by_index = 0.001 * np.arange(100) + 0.01 + eps
+    sampled = np.isclose(prio, by_index, rtol=1e-6)
+    assert sampled.sum() > 50  # 50 updates of batch 256 from 50-100 rows reach most rows
+    # the rest still hold the entry priority (the largest seen so far when they entered: 1, as no
+    # |TD error| + eps here exceeds it)
+    np.testing.assert_array_equal(prio[~sampled], 1.0)
     assert np.isfinite(row["critic_loss"][0])
