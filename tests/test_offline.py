@@ -124,6 +124,25 @@ def test_marwil_weights_favour_high_advantage():
     np.testing.assert_allclose(w, np.exp([-3.0, -2.0, 0.0]), rtol=1e-6)  # exp(beta A / c), max -> 1
     flat = bc.marwil_weights(adv, jnp.float32(1.0), beta=0.0)
     np.testing.assert_allclose(flat, 1.0)  # beta = 0 is behaviour cloning
+    # c is the square root of the moving average of A^2: 4 -> c = 2; beta scales the exponent
+    w4 = bc.marwil_weights(adv, jnp.float32(4.0), beta=0.5)
+    np.testing.assert_allclose(w4, np.exp(0.5 * np.array([-3.0, -2.0, 0.0]) / 2.0), rtol=1e-6)
+
+
+@pytest.mark.parametrize("rate", [0.0, 0.3, 1.0])
+def test_marwil_moving_average_of_squared_advantage(rate):
+    """c^2 <- c^2 + rate (mean_batch A^2 - c^2), with A = G - V(s) at the update's value params:
+    mean A^2 is 2 value_loss / vf_coeff of the same update."""
+    ds = two_action_dataset()
+    sets = [*TINY, "algo.value_hidden_sizes=[16]", "algo.adv_norm_start=0.25", f"algo.adv_norm_rate={rate}"]
+    _, algo_cfg = resolve("marwil", [*sets, "algo.vf_coeff=0.5"])
+    algo = bc.MARWIL.make(algo_cfg, 2, 1)
+    state = algo.init(jax.random.PRNGKey(0), ds)
+    _, metrics = jax.jit(algo.update)(state, ds, jnp.arange(50), jax.random.PRNGKey(1), jnp.int32(0))
+    mean_sq = 2.0 * float(metrics["value_loss"]) / 0.5
+    assert mean_sq > 0.05  # the value net starts far from the returns: the two terms differ
+    want = 0.25 + rate * (mean_sq - 0.25)
+    np.testing.assert_allclose(float(metrics["adv_scale"]) ** 2, want, rtol=1e-5)
 
 
 def test_offline_config_is_strict():
