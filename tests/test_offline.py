@@ -346,13 +346,25 @@ def test_bail_envelope_lies_above_the_returns(bail_run, point_dataset):
         assert float(jnp.mean(v >= learner.returns[s])) >= 0.95
 
 
-def test_bail_selects_p_percent_and_the_good_behaviour(bail_run):
+def test_bail_selects_p_percent_and_the_good_behaviour(bail_run, point_dataset):
     _, algo_cfg, result, good, _ = bail_run
     selected = np.asarray(result.state.learner.selected)  # [S, D]
     assert np.all(selected.sum(axis=1) == int(algo_cfg.select_fraction * selected.shape[1]))
     # Half the data is good; BAIL keeps the best actions per state, and states that only the random
     # episodes visit keep their (random) best, so most but not all selected rows are good ones.
     assert np.all(selected[:, good].sum(axis=1) / selected.sum(axis=1) > 0.85)
+    # The selection is Algorithm 5's: the top p% of G / V_phi'(s) with phi' the best envelope on the
+    # validation rows, not the top p% by return alone.
+    learner, ds = result.state.learner, point_dataset[0]
+    parts = bail.make_parts(algo_cfg, 4, 2)
+    k = int(algo_cfg.select_fraction * selected.shape[1])
+    for s in range(2):
+        phi_best = jax.tree.map(lambda x, s=s: x[s], learner.best_envelope)
+        v = parts.envelope.apply(phi_best, ds.obs)[:, 0]
+        score = bail.selection_score(v, learner.returns[s], algo_cfg.selection, algo_cfg.project_small_values)
+        np.testing.assert_array_equal(selected[s], np.asarray(bail.top_k(score, k)[0]))
+        by_return = np.asarray(bail.top_k(learner.returns[s], k)[0])
+        assert np.sum(selected[s] != by_return) > 0.05 * k
     # The last evaluations beat the random behaviour by far (-40 per episode on the point env).
     assert result.score["score_mean"] > -25
 
