@@ -335,6 +335,32 @@ def bail_run(point_dataset, tmp_path_factory):
     return cfg, algo_cfg, result, good, program
 
 
+def test_bail_envelope_recovers_a_known_upper_envelope():
+    """Eq. 5.13 fits the upper envelope, not the mean: one-step episodes with G = sin(2 s) - |noise|
+    have the envelope sin(2 s) while E[G | s] lies ~0.8 below it; 1,000 envelope steps recover it."""
+    rows = 1000
+    k1, k2 = jax.random.split(jax.random.PRNGKey(5))
+    s = jax.random.uniform(k1, (rows, 1), minval=-2.0, maxval=2.0)
+    envelope = jnp.sin(2.0 * s[:, 0])
+    g = envelope - jnp.abs(jax.random.normal(k2, (rows,)))
+    ds = Dataset(
+        s, jnp.zeros((rows, 1)), g, s, jnp.ones(rows, bool), jnp.zeros(rows, bool), jnp.zeros(rows, jnp.int32)
+    )
+    _, algo_cfg = resolve("bail", ["algo.envelope_hidden_sizes=[32,32]", "algo.envelope_lr=3e-3"], epochs=100)
+    parts = bail.make_parts(algo_cfg, 1, 1)
+    state = parts.init(jax.random.PRNGKey(0), ds)
+    np.testing.assert_allclose(state.returns, g, rtol=1e-6)  # one-step episodes: G = r
+
+    def one(st, t):
+        idx = jax.random.randint(jax.random.fold_in(jax.random.PRNGKey(1), t), (100,), 0, rows)
+        return parts.envelope_step(st, ds, idx)
+
+    state, _ = jax.jit(lambda st: jax.lax.scan(one, st, jnp.arange(1000)))(state)
+    v = parts.envelope.apply(state.envelope.params, s)[:, 0]
+    assert float(jnp.mean(v >= g)) >= 0.97
+    assert float(jnp.mean(jnp.abs(v - envelope))) < 0.1  # plain regression (K = 1) would sit ~0.8 lower
+
+
 def test_bail_envelope_lies_above_the_returns(bail_run, point_dataset):
     ds, _ = point_dataset
     _, algo_cfg, result, _, _ = bail_run
