@@ -254,3 +254,24 @@ def test_per_in_the_loop_updates_priorities_from_td_errors():
     # |TD error| + eps here exceeds it)
     np.testing.assert_array_equal(prio[~sampled], 1.0)
     assert np.isfinite(row["critic_loss"][0])
+
+
+def test_ere_in_the_loop_follows_the_episodes_of_the_first_env():
+    """The loop tells ERE of each episode end: after 220 steps of 50-step episodes the current
+    phase has K = 50 x G updates and is 20 x G updates old, and the latest return is the sum of
+    the stored rewards of the episode that ended at step 200."""
+    sets = ["algo.hidden_sizes=[16]", "algo.warmup_steps=0", "algo.update_after=1", "algo.utd_ratio=2"]
+    sets += ["algo.policy_delay=2", "train.num_env_steps=220", "train.log_interval=220"]
+    sets += ["train.eval_interval=220", "buffer.capacity=1000"]
+    cfg = config.resolve("point", "sop-ere", sets=sets)
+    prog = train.compile_program(cfg)
+    state, row = prog.chunk(prog.init(train.seed_keys(cfg)), jnp.asarray(0, jnp.int32))
+    s = jax.tree.map(lambda x: np.asarray(x[0]), state.buffer.sampler)
+    assert int(s["phase_updates"]) == 50 * 2
+    assert int(s["phase_k"]) == 20 * 2
+    reward = np.asarray(state.buffer.data.reward[0])
+    np.testing.assert_allclose(float(s["last_return"]), reward[150:200].sum(), rtol=1e-5)
+    # four completed episodes, their mean return in the chunk's row
+    np.testing.assert_allclose(
+        float(row["train_return_mean"][0]), reward[:200].reshape(4, 50).sum(1).mean(), rtol=1e-5
+    )
