@@ -249,3 +249,52 @@ def test_terminated_transitions_do_not_bootstrap_in_update(name):
     train, _ = runner(name)  # same shapes: no new compile
     _, metrics = train(jax.random.split(jax.random.PRNGKey(7), 2), ds)
     np.testing.assert_allclose(np.asarray(metrics["target_mean"]), 0.25, rtol=1e-6)
+
+
+def test_bcq_update_target_and_perturbation_step_written_out():
+    """One BCQ update against its parts assembled by hand: the target takes n VAE actions at s' from
+    the VAE AFTER this update's VAE step, perturbs them with the TARGET perturbation net, scores them
+    with the TARGET critics, soft-clips (lambda min + (1 - lambda) max over critics), maxes over the
+    n and bootstraps where not terminated; the perturbation step then ascends Q_1 of the updated critic."""
+    cfg = bcq.BCQConfig(**TINY)
+    algo = make_algo("bcq")
+    ds = behaviour_dataset()
+    ds = ds._replace(terminated=ds.terminated.at[jnp.arange(0, BATCH, 5)].set(True))
+    state = algo.init(jax.random.PRNGKey(0), ds)
+    rng = np.random.default_rng(4)
+    apart = lambda t: jax.tree.map(lambda x: x + 0.2 * rng.standard_normal(x.shape).astype(x.dtype), t)  # noqa: E731
+    state = state._replace(critic_target=apart(state.critic_target), actor_target=apart(state.actor_target))
+    rows, key = jnp.arange(BATCH), jax.random.PRNGKey(3)
+    new, metrics = jax.jit(algo.update)(state, ds, rows, key, jnp.int32(0))
+
+    learner = bcq.make_learner(cfg, ACT)
+    perturb = bcq.Perturbation(tuple(cfg.actor_hidden_sizes), ACT, cfg.phi, cfg.weight_init)
+    batch = bcq.gather_batch(ds, rows)
+    key_vae, key_target, key_actor = jax.random.split(key, 3)
+    vae_params = learner.vae.step(state.vae, state.vae_opt, batch.obs, batch.action, key_vae)[0]
+    n = cfg.num_target_actions
+
+    def target(actor, critic):
+        sampled = learner.vae.sample(vae_params, batch.next_obs, key_target, n)[0]  # [B, n, A]
+        reps = bcq.repeat_obs(batch.next_obs, n)
+        q = np.asarray(
+            learner.critic_net.apply(critic, reps, perturb.apply(actor, reps, sampled)), np.float64
+        )
+        lam = cfg.soft_clip_lambda
+        v = (lam * q.min(-1) + (1 - lam) * q.max(-1)).max(-1)  # [B]
+        return np.asarray(batch.reward) + cfg.gamma * np.asarray(batch.discount) * v
+
+    y = target(state.actor_target, state.critic_target)
+    np.testing.assert_allclose(float(metrics["target_mean"]), y.mean(), rtol=1e-5, atol=1e-6)
+    for other in (target(state.actor, state.critic_target), target(state.actor_target, state.critic)):
+        assert abs(other.mean() - y.mean()) > 1e-4  # the check (tolerance ~1e-5) tells the networks apart
+
+    sampled = learner.vae.sample(vae_params, batch.obs, key_actor, 1)[0][..., 0, :]
+
+    def q1(actor):
+        return np.asarray(
+            learner.critic_net.apply(new.critic, batch.obs, perturb.apply(actor, batch.obs, sampled))
+        )[:, 0]
+
+    np.testing.assert_allclose(float(metrics["actor_loss"]), -q1(state.actor).mean(), rtol=1e-5, atol=1e-6)
+    assert q1(new.actor).mean() > q1(state.actor).mean()  # one Adam step up Q_1
