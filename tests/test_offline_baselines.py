@@ -235,6 +235,12 @@ def test_learner_stays_close_to_the_data_under_jit_vmap(name):
     else:
         warm = metrics["warmstart"][:, 0]
         np.testing.assert_array_equal(warm, (np.arange(NUM_UPDATES) < 100).astype(np.float32))
+        # actor loss = -(1 - warm) Q-hat + alpha MMD, alpha the multiplier before this update's dual
+        # step (exp(log_lagrange_init) = 1 at the first update): no Q term during the warm start
+        alpha = np.concatenate([np.ones((1, 2)), metrics["lagrange"][:-1]])
+        want = -(1.0 - warm[:, None]) * metrics["q_pi"] + alpha * metrics["mmd"]
+        np.testing.assert_allclose(metrics["actor_loss"], want, rtol=1e-4, atol=1e-5)
+        assert np.all(np.abs(metrics["q_pi"][100:]) > 1e-3)  # so the Q term is visible after it
         assert np.all(metrics["lagrange"] >= math.exp(-5) - 1e-6)
         assert np.all(metrics["lagrange"] <= math.exp(10) * (1 + 1e-6))
         assert metrics["mmd"][-20:].mean() < 0.5 * metrics["mmd"][:20].mean()
