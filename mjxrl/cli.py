@@ -19,7 +19,12 @@ EXIT_NONFINITE = 3
 def _config_help() -> str:
     from .config import describe
 
-    lines = ["config fields (set with --set KEY=VALUE or in a --config TOML file):"]
+    lines = textwrap.wrap(
+        "config fields (set with --set KEY=VALUE or in a --config TOML file). The values shown are the "
+        "built-in defaults; the env and algo presets below change many of them (e.g. a short "
+        "train.num_env_steps for point): --dry-run prints the values a run would use.",
+        96,
+    )
     for key, default, help_text in describe():
         lines.append(f"  {key} = {default}")
         lines += ["      " + t for t in textwrap.wrap(help_text, 90)]
@@ -129,7 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--memory-fraction",
         type=float,
         default=0.8,
-        help="fraction of the device's memory the planner lets one program's replay buffers use",
+        help="fraction of the device's memory the planner lets one program's replay buffers use "
+        "(default 0.8)",
     )
     sweep.add_argument(
         "--early-at",
@@ -145,8 +151,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_run_args(bench, env_required=True)
     bench.add_argument("--num-envs", type=int, help="envs per seed (env.num_envs)")
-    bench.add_argument("--raw-steps", type=int, default=200, help="scan length of the raw env measurement")
-    bench.add_argument("--chunks", type=int, default=2, help="timed training chunks after the compile chunk")
+    bench.add_argument(
+        "--raw-steps", type=int, default=200, help="scan length of the raw env measurement (default 200)"
+    )
+    bench.add_argument(
+        "--chunks", type=int, default=2, help="timed training chunks after the compile chunk (default 2)"
+    )
     bench.add_argument("--no-train", action="store_true", help="measure raw env stepping only")
     bench.add_argument(
         "--learner",
@@ -199,7 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
         "runs",
         nargs="+",
         metavar="RUN_DIR",
-        help="directories written by `mjxrl train`, `mjxrl sweep` or `mjxrl offline` (x axis: epochs)",
+        help="directories written by `mjxrl train`, `mjxrl sweep` or `mjxrl offline` (x axis: env steps; "
+        "epochs for offline runs)",
     )
     plot.add_argument(
         "--metric",
@@ -211,7 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--title", help="figure title")
 
     table = sub.add_parser("table", help="thesis-style tables (Markdown or CSV) of run directories")
-    table.add_argument("runs", nargs="+", metavar="RUN_DIR", help="directories written by `mjxrl train`")
+    table.add_argument(
+        "runs", nargs="+", metavar="RUN_DIR", help="directories written by `mjxrl train` or `mjxrl sweep`"
+    )
     table.add_argument(
         "--kind",
         required=True,
@@ -236,13 +249,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         default="auto",
         choices=("auto", "trained", "init", "random"),
-        help="auto: trained if the run has a checkpoint (none yet), else init (fresh untrained params); "
-        "random: uniform actions",
+        help="auto: trained if the run has a checkpoint, else init; trained: the newest checkpoint's "
+        "policy; init: freshly initialised (untrained) params; random: uniform actions",
     )
     render.add_argument("--seed", type=int, help="PRNG seed of resets, init and actions (default train.seed)")
     render.add_argument("--max-steps", type=int, help="env steps per episode (default the time limit)")
-    render.add_argument("--width", type=int, default=320)
-    render.add_argument("--height", type=int, default=240)
+    render.add_argument("--width", type=int, default=320, help="frame width in pixels (default 320)")
+    render.add_argument("--height", type=int, default=240, help="frame height in pixels (default 240)")
     render.add_argument("--fps", type=float, default=30.0, help="target frame rate (real time)")
     return parser
 
@@ -278,9 +291,23 @@ def _resume_config(args: argparse.Namespace):
     from . import checkpoint
     from .config import ConfigError, merge, parse_set, resolve, to_dict
 
-    if args.out or args.env or args.algo or args.config or args.seeds is not None or args.init_from:
+    given = [
+        flag
+        for flag, on in (
+            ("--out", args.out),
+            ("--env", args.env),
+            ("--algo", args.algo),
+            ("--config", args.config),
+            ("--seeds", args.seeds is not None),
+            ("--init-from", args.init_from),
+            ("--overwrite", args.overwrite),
+        )
+        if on
+    ]
+    if given:
         raise ConfigError(
-            "--resume RUN_DIR takes the run's own config; only --steps and --set train.* may be given"
+            f"--resume RUN_DIR continues the run there with its own config: leave out {', '.join(given)}; "
+            f"only --steps and --set of {', '.join(sorted(RESUMABLE_FIELDS))} may be given"
         )
     path = checkpoint.latest(args.resume)
     if path is None:
@@ -389,7 +416,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from . import checkpoint
     from .config import ConfigError, to_json
     from .distributed import is_main
-    from .logging import Progress, RunWriter, prepare_out_dir, record_session
+    from .logging import Progress, RunWriter, check_out_dir, prepare_out_dir, record_session
     from .train import UnsafeStateError, compile_program, run, seed_keys
 
     start, resume_at, init_path = None, None, None
@@ -404,6 +431,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.dry_run:
         print(to_json(cfg))
         return 0
+    if not args.resume:
+        out = args.out or os.path.join(
+            "runs", f"{cfg.env.name}-{cfg.algo.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        )
+        if is_main():
+            check_out_dir(out, overwrite=args.overwrite)  # refuse before compiling or warm-starting
     program = compile_program(cfg)
     if args.resume:
         import jax
@@ -418,9 +451,6 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.init_from:
             state, init_path = _warm_start(program, cfg, args.init_from)
             start = (state, 0)
-        out = args.out or os.path.join(
-            "runs", f"{cfg.env.name}-{cfg.algo.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-        )
         if is_main():
             out = prepare_out_dir(out, overwrite=args.overwrite)
     if is_main():
@@ -656,6 +686,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if "algo.update_after" not in user_keys:
         extra.append(f"algo.update_after={base.env.num_envs}")
     cfg = _resolve(args, extra) if extra else base
+    from .config import ConfigError
+
+    for flag, value in (("--raw-steps", args.raw_steps), ("--chunks", args.chunks)):
+        if value < 1:
+            raise ConfigError(f"{flag} {value}: must be >= 1")
+    modes = [f"--{m}" for m in ("brax", "batches", "presets", "samplers", "learner") if getattr(args, m)]
+    if len(modes) > 1:
+        raise ConfigError(f"{' and '.join(modes)} are separate measurements: give one per command")
     if args.brax:
         from .bench import brax_side_by_side
 
@@ -663,7 +701,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return 0
     if args.batches:
         from .bench import bench as bench_one
-        from .config import ConfigError
 
         try:
             batches = [int(b) for b in args.batches.split(",") if b.strip()]
@@ -695,8 +732,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return 0
     if args.breakdown:
         if args.no_train:
-            from .config import ConfigError
-
             raise ConfigError("--breakdown times the training loop: drop --no-train")
         from .bench import breakdown
 

@@ -290,6 +290,8 @@ def _coerce(value: Any, typ: Any, where: str) -> Any:
         except ValueError:
             raise ConfigError(f"{where}={value!r} is not an integer") from None
     if typ is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"{where}={value!r} is not a number")
         try:
             return float(value)
         except (TypeError, ValueError):
@@ -393,15 +395,17 @@ def preset_exists(kind: str, name: str) -> bool:
     return importlib.resources.files("mjxrl.configs").joinpath(kind, f"{name}.toml").is_file()
 
 
-def load_toml(path: str) -> dict[str, Any]:
-    """Read a user TOML file, turning IO and syntax problems into ConfigError."""
+def load_toml(path: str, flag: str = "--config") -> dict[str, Any]:
+    """Read a user TOML file (given as ``flag``), turning IO and syntax problems into ConfigError."""
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
     except FileNotFoundError:
-        raise ConfigError(f"--config {path}: no such file") from None
+        raise ConfigError(f"{flag} {path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{flag} {path}: is a directory, not a TOML file") from None
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"--config {path}: not valid TOML ({e})") from None
+        raise ConfigError(f"{flag} {path}: not valid TOML ({e})") from None
 
 
 def resolve(
@@ -421,6 +425,12 @@ def resolve(
     for item in sets or []:
         user = merge(user, parse_set(item))
     user = merge(user, extra or {})
+    for name, typ in _hints(Config).items():  # e.g. `--set algo=td3` or `algo = "td3"` in a file
+        if name in user and dataclasses.is_dataclass(typ) and not isinstance(user[name], dict):
+            flag = f" (or --{name} NAME)" if name in ("env", "algo") else ""
+            raise ConfigError(
+                f"{name}={user[name]!r}: {name} is a section; set its fields, e.g. {name}.<field>=...{flag}"
+            )
     env = env or user.get("env", {}).get("name") or EnvConfig.name
     algo = algo or user.get("algo", {}).get("name") or AlgoConfig.name
     if env not in list_envs():

@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import os
+import shutil
 import sys
 import time
 from typing import Any, TextIO
@@ -32,21 +33,57 @@ class OutputDirError(ValueError):
     """The output directory cannot be used; the message says why and what to do."""
 
 
-def prepare_out_dir(path: str, overwrite: bool = False) -> str:
-    """Create ``path`` for a new run; refuse (never delete) one that already holds results."""
+#: What mjxrl writes into a run or sweep directory. ``--overwrite`` removes exactly these (nothing else
+#: in the directory): an old run's checkpoints left beside a new run would win over the new run's in
+#: ``--resume``, ``render``, ``--init-from`` and ``dataset generate --run``, and an old ``score.json``
+#: would stand beside the new run's config until the new run ends.
+RUN_FILES = (
+    "config.json",
+    "eval.csv",
+    "train.csv",
+    "run.json",
+    "score.json",
+    "sweep.json",
+    "summary.csv",
+    "summary.md",
+)
+RUN_DIRS = ("checkpoints", "tb", "programs")
+
+
+def _existing_outputs(path: str) -> list[str]:
+    return [f for f in RUN_FILES + RUN_DIRS if os.path.exists(os.path.join(path, f))]
+
+
+def check_out_dir(path: str, overwrite: bool = False) -> str:
+    """Refuse ``path`` if it holds a run and ``overwrite`` is off; changes nothing (call before any work)."""
     path = os.path.abspath(path)
-    existing = [f for f in ("eval.csv", "train.csv", "config.json") if os.path.exists(os.path.join(path, f))]
+    existing = _existing_outputs(path)
     if existing and not overwrite:
         raise OutputDirError(
             f"--out {path} already holds a run ({', '.join(existing)}); choose another --out "
-            "or pass --overwrite to replace those files"
+            "or pass --overwrite to replace it"
         )
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise OutputDirError(f"--out {path} is a file, not a directory; choose a directory")
+    return path
+
+
+def prepare_out_dir(path: str, overwrite: bool = False) -> str:
+    """Create ``path`` for a new run. One that holds results is refused, or with ``overwrite`` emptied
+    of the previous run's outputs (``RUN_FILES``, ``RUN_DIRS``; other files stay)."""
+    path = check_out_dir(path, overwrite)
     try:
         os.makedirs(path, exist_ok=True)
         probe = os.path.join(path, ".write-test")
         with open(probe, "w") as f:
             f.write("ok")
         os.remove(probe)
+        for name in _existing_outputs(path):
+            target = os.path.join(path, name)
+            if os.path.isdir(target) and not os.path.islink(target):
+                shutil.rmtree(target)
+            else:
+                os.remove(target)
     except OSError as e:
         raise OutputDirError(
             f"--out {path} is not writable ({e.strerror}); choose a writable directory"

@@ -460,6 +460,8 @@ def render(
     """``mjxrl render``: load, roll out, draw, write. Returns a summary (path, frames, returns, ...)."""
     out = out or default_out()
     check_out(out, width, height)
+    if not fps > 0:  # also catches nan
+        raise RenderError(f"--fps {fps}: must be > 0 (the target frame rate, e.g. 30)")
     cfg, learner = load_source(source)
     policy, note = choose_policy(policy, learner)
     if note and log:

@@ -71,14 +71,14 @@ def _split_values(text: str) -> list[str]:
         else:
             cur += ch
     items.append(cur)
-    return [i.strip() for i in items if i.strip()]
+    return [i.strip() for i in items]
 
 
 def parse_grid(items: Sequence[str], grid_file: str | None = None) -> dict[str, list[Any]]:
     """``["algo.actor_lr=1e-4,3e-4", ...]`` (and a TOML file's ``[grid]`` table) -> {key: values}."""
     grid: dict[str, list[Any]] = {}
     if grid_file:
-        table = load_toml(grid_file).get("grid")
+        table = load_toml(grid_file, "--grid-file").get("grid")
         if not isinstance(table, dict) or not table:
             raise ConfigError(
                 f'{grid_file}: needs a [grid] table of key = [values], e.g. "algo.tau" = [0.005, 0.01]'
@@ -92,14 +92,16 @@ def parse_grid(items: Sequence[str], grid_file: str | None = None) -> dict[str, 
             raise ConfigError(f"--grid {item!r}: expected KEY=V1,V2,..., e.g. algo.actor_lr=1e-4,3e-4")
         key, text = item.split("=", 1)
         key = key.strip()
+        if not text.strip():
+            raise ConfigError(f"--grid {item!r}: no values")
         values = []
         for v in _split_values(text):
+            if not v:
+                raise ConfigError(f"--grid {item!r}: an empty value (two commas, or one at an end)")
             node = parse_set(f"{key}={v}")
             for part in key.split("."):
                 node = node[part]
             values.append(node)
-        if not values:
-            raise ConfigError(f"--grid {item!r}: no values")
         if key in grid:
             raise ConfigError(f"--grid {key} given twice")
         grid[key] = values

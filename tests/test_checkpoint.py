@@ -61,7 +61,10 @@ def test_resume_errors_exit_2(tmp_path, capsys):
     assert main(["train", "--resume", str(run), "--set", "algo.gamma=0.9"]) == 2
     assert "cannot change algo.gamma" in capsys.readouterr().err
     assert main(["train", "--resume", str(run), "--env", "hopper"]) == 2
-    assert "takes the run's own config" in capsys.readouterr().err
+    assert "with its own config: leave out --env" in capsys.readouterr().err
+    assert main(["train", "--resume", str(run), "--overwrite"]) == 2  # would be silently ignored
+    err = capsys.readouterr().err
+    assert "leave out --overwrite" in err and "train.checkpoint_interval" in err, err
     # A corrupt checkpoint is named; the run's files are untouched.
     (ckpt,) = (run / "checkpoints").iterdir()
     (ckpt / "state.npz").write_bytes(b"not a zip")

@@ -58,6 +58,8 @@ def test_train_writes_run_files(tmp_path, capsys):
         (["--env", "point", "--algo", "aqe", "--set", "algo.keep_k=30"], "keep_k=30 exceeds the N*h = 10*2"),
         (["--env", "point", "--set", "algo.hidden_sizes=[0]"], "hidden_sizes"),
         (["--env", "point", "--config", "/nonexistent.toml"], "no such file"),
+        (["--env", "point", "--set", "algo=3"], "algo is a section; set its fields"),
+        (["--env", "point", "--set", "algo.gamma=true"], "algo.gamma=True is not a number"),
     ],
 )
 def test_bad_input_exit_2(args, message, capsys, tmp_path):
@@ -74,6 +76,62 @@ def test_existing_run_is_not_overwritten(tmp_path, capsys):
     assert main(["train", "--env", "point", "--out", str(out), "--quiet"]) == 2
     assert "already holds a run" in capsys.readouterr().err
     assert (out / "eval.csv").read_text() == "precious\n"
+
+
+def test_section_as_value_in_a_toml_file(tmp_path, capsys):
+    f = tmp_path / "c.toml"
+    f.write_text('algo = "td3"\n')
+    assert main(["train", "--env", "point", "--config", str(f), "--dry-run"]) == 2
+    assert "algo='td3': algo is a section" in capsys.readouterr().err
+
+
+def test_overwrite_removes_the_old_runs_outputs_and_nothing_else(tmp_path):
+    from mjxrl.logging import RUN_DIRS, RUN_FILES, OutputDirError, prepare_out_dir
+
+    out = tmp_path / "run"
+    (out / "checkpoints" / "step_000000300000").mkdir(parents=True)
+    (out / "checkpoints" / "step_000000300000" / "meta.json").write_text("{}")
+    (out / "notes.txt").write_text("mine")
+    # Checkpoints alone make it a run: refused without --overwrite, untouched.
+    with pytest.raises(OutputDirError, match=r"already holds a run \(checkpoints\)"):
+        prepare_out_dir(str(out))
+    assert (out / "checkpoints" / "step_000000300000" / "meta.json").exists()
+    for name in RUN_FILES:
+        (out / name).write_text("old")
+    for name in RUN_DIRS:
+        (out / name).mkdir(exist_ok=True)
+    assert prepare_out_dir(str(out), overwrite=True) == str(out)
+    # The old checkpoints would otherwise win over the new run's in --resume, render, --init-from.
+    assert sorted(os.listdir(out)) == ["notes.txt"]
+
+
+def test_train_refuses_an_occupied_out_before_compiling(tmp_path, capsys, monkeypatch):
+    import mjxrl.train
+
+    def no_compile(*a, **k):
+        raise AssertionError("compiled before checking --out")
+
+    monkeypatch.setattr(mjxrl.train, "compile_program", no_compile)
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "config.json").write_text("{}")
+    assert main(["train", "--env", "point", "--out", str(out), "--quiet"]) == 2
+    assert "already holds a run (config.json)" in capsys.readouterr().err
+    assert main(["train", "--env", "point", "--out", str(out / "config.json"), "--quiet"]) == 2
+    assert "is a file, not a directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--raw-steps", "0"], "--raw-steps 0: must be >= 1"),
+        (["--chunks", "-1"], "--chunks -1: must be >= 1"),
+        (["--learner", "--samplers"], "--samplers and --learner are separate measurements"),
+    ],
+)
+def test_bench_bad_input_exit_2(args, message, capsys):
+    assert main(["bench", "--env", "point", *args]) == 2
+    assert message in capsys.readouterr().err
 
 
 def test_unwritable_out(tmp_path, capsys):

@@ -589,5 +589,11 @@ def test_cli_bad_input_names_what_is_valid(tmp_path, capsys):
         offline_cli.cmd_offline(cli_args("--dataset", str(bad), "--algo", "bc"))
     with pytest.raises(ConfigError, match="seeds"):
         offline_cli.cmd_offline(cli_args("--dataset", str(bad), "--seeds", "0"))
+    # An occupied --out is refused before the dataset is read (here it could not even be loaded).
+    done = tmp_path / "done"
+    done.mkdir()
+    (done / "score.json").write_text("{}")
+    with pytest.raises(OutputDirError, match=r"already holds a run \(score.json\)"):
+        offline_cli.cmd_offline(cli_args("--dataset", str(bad), "--algo", "bc", "--out", str(done)))
     assert offline_cli.main(["--dataset", str(tmp_path / "missing.hdf5")]) == 2
     assert "mjxrl offline: error: --dataset" in capsys.readouterr().err

@@ -96,6 +96,7 @@ def test_cli_errors_exit_2(run_dir, tmp_path, capsys):
             ["render", str(run_dir), "--policy", "trained", "--out", "x.gif"],
             "no checkpoint of trained parameters",
         ),
+        (["render", str(run_dir), "--fps", "0", "--out", str(tmp_path / "v.gif")], "--fps 0.0: must be > 0"),
     ]
     # MP4 needs imageio-ffmpeg (the `results` extra, not the `test` one): either way a clear exit 2.
     mp4_ok = importlib.util.find_spec("imageio_ffmpeg") is not None

@@ -41,11 +41,23 @@ def test_parse_grid_values_brackets_and_toml(tmp_path):
         (["train.num_env_steps=1000,2000"], "train.* cannot be swept"),
         (["env.name=hopper,ant"], "cannot be swept"),
         (["algo.tau=0.01,0.01"], "repeated values"),
+        (["algo.tau=0.01,,0.02"], "an empty value"),
+        (["algo.tau="], "no values"),
     ],
 )
 def test_parse_grid_errors(items, message):
     with pytest.raises(ConfigError, match=message):
         sweep.parse_grid(items)
+
+
+def test_grid_file_errors_name_the_flag(tmp_path):
+    with pytest.raises(ConfigError, match="--grid-file .*nope.toml: no such file"):
+        sweep.parse_grid([], str(tmp_path / "nope.toml"))
+
+
+def test_plan_refuses_a_section_as_a_grid_key():
+    with pytest.raises(ConfigError, match="algo is a section"):
+        sweep.plan("point", "sac", sweep.parse_grid(["algo=1,2"]), 1, sets=TINY, budget_bytes=2**40)
 
 
 def test_plan_groups_structural_keys_and_validates_every_point():

@@ -94,14 +94,16 @@ def cmd_offline(args: argparse.Namespace) -> int:
             f"--dataset {cfg.dataset}: no such file (expected a Minari dataset directory or a D4RL-layout "
             ".hdf5/.h5 file, e.g. from `mjxrl dataset generate`)"
         )
+    from ..logging import check_out_dir
     from . import io
     from .loop import run_offline
 
+    out = cfg.out or os.path.join("runs", f"offline-{cfg.algo}-{time.strftime('%Y%m%d-%H%M%S')}")
+    check_out_dir(out, overwrite=args.overwrite)  # refuse before loading the dataset
     try:
         dataset, meta = io.load(cfg.dataset)
     except (OSError, ValueError, KeyError) as e:
         raise ConfigError(f"--dataset {cfg.dataset}: cannot load ({e})") from None
-    out = cfg.out or os.path.join("runs", f"offline-{cfg.algo}-{time.strftime('%Y%m%d-%H%M%S')}")
     result = run_offline(cfg, dataset, meta, out, algo_cfg, overwrite=args.overwrite, quiet=args.quiet)
     print(result.out_dir)
     return 0
