@@ -313,14 +313,25 @@ def _coerce(value: Any, typ: Any, where: str) -> Any:
     return value
 
 
+def _sections_with(name: str) -> list[str]:
+    """The top-level sections (env, algo, buffer, train) that have a field ``name``."""
+    return [
+        section
+        for section, typ in _hints(Config).items()
+        if dataclasses.is_dataclass(typ) and name in {f.name for f in dataclasses.fields(typ)}
+    ]
+
+
 def _build(cls: type, raw: dict[str, Any], prefix: str) -> Any:
     """Build dataclass ``cls`` from a nested dict, strictly (unknown keys and bad values raise)."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(raw) - set(fields))
     if unknown:
         names = ", ".join(f"{prefix}{u}" for u in unknown)
+        hints = [f"{sec}.{u}" for u in unknown for sec in _sections_with(u) if f"{sec}." != prefix]
+        hint = f" (did you mean {', '.join(hints)}?)" if hints else ""
         raise ConfigError(
-            f"unknown config key(s) {names}; valid in {prefix or 'top level'}: {', '.join(fields)}"
+            f"unknown config key(s) {names}{hint}; valid in {prefix or 'top level'}: {', '.join(fields)}"
         )
     hints = _hints(cls)
     kwargs = {}

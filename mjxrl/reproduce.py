@@ -1133,6 +1133,12 @@ def _options_args(p, ids: str = "+") -> None:
     )
 
 
+def _description() -> str:
+    """The module docstring's first three paragraphs as plain text for ``--help``."""
+    text = "\n\n".join(__doc__.split("\n\n")[:3]).replace(" (``COMPARISONS``)", "")
+    return text.replace("``", "`").replace("*comparison*", "comparison")
+
+
 def add_parser(sub) -> None:
     import argparse
 
@@ -1140,7 +1146,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser(
         "reproduce",
         help="run the thesis' comparisons (resumable, time-budgeted) and write the report",
-        description=__doc__.split("\n\n")[0] + "\n\n" + "\n\n".join(__doc__.split("\n\n")[1:3]),
+        description=_description(),
         formatter_class=fmt,
         epilog=EPILOG,
     )

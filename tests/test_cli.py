@@ -47,7 +47,8 @@ def test_train_writes_run_files(tmp_path, capsys):
     [
         (["--env", "nope"], "unknown env 'nope'; valid: ant"),
         (["--env", "point", "--algo", "ppo"], "unknown algo 'ppo'; valid: aqe"),
-        (["--env", "point", "--set", "algo.nope=1"], "unknown config key(s) algo.nope"),
+        (["--env", "point", "--set", "algo.nope=1"], "unknown config key(s) algo.nope; valid in algo."),
+        (["--env", "point", "--set", "algo.batch_size=64"], "(did you mean buffer.batch_size?)"),
         (["--env", "point", "--set", "algo.utd_ratio=0"], "algo.utd_ratio=0 must be >= 1"),
         (["--env", "point", "--set", "buffer.capacity=-5"], "buffer.capacity=-5 must be >= 1"),
         (["--env", "point", "--set", "algo.squash=sigmoid"], "valid: tanh, tanh_net, none"),
