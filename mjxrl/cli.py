@@ -543,7 +543,7 @@ def _sweep_command(args: argparse.Namespace, out: str) -> str:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from .config import ConfigError
-    from .logging import Progress, prepare_out_dir, record_session
+    from .logging import OutputDirError, Progress, check_out_dir, prepare_out_dir, record_session
     from .sweep import check_resume, describe_plan, parse_grid, plan, resume_status, run_sweep
     from .train import UnsafeStateError
 
@@ -587,6 +587,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             info["resume"] = [
                 {"program": n, "complete": s.complete, "env_steps": s.env_steps} for n, s in enumerate(status)
             ]
+        if args.out and not args.resume:  # the run itself would be refused: say so now
+            try:
+                check_out_dir(args.out, overwrite=args.overwrite)
+            except OutputDirError as e:
+                info["out_error"] = str(e)
         print(json.dumps(info, indent=1, default=str))
         return 0
     cfg0 = p.configs[0]

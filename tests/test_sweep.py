@@ -160,6 +160,8 @@ def test_cli_dry_run_and_errors(tmp_path, capsys):
     assert "--memory-fraction" in capsys.readouterr().err
     (tmp_path / "taken").mkdir()
     (tmp_path / "taken" / "eval.csv").write_text("keep me")
+    assert main([*argv, "--grid", "algo.tau=0.01", "--out", str(tmp_path / "taken")]) == 0  # the plan ...
+    assert "already holds a run" in json.loads(capsys.readouterr().out)["out_error"]  # ... and the refusal
     argv = [a for a in argv if a != "--dry-run"]
     assert main([*argv, "--grid", "algo.tau=0.01", "--out", str(tmp_path / "taken")]) == 2
     assert (tmp_path / "taken" / "eval.csv").read_text() == "keep me"
