@@ -20,9 +20,11 @@ _DESCRIPTION = """\
 Offline datasets (thesis section 5.3.1), written as Minari dataset directories (default) or
 D4RL-layout .hdf5 files (--out ending in .hdf5/.h5).
 
-  training batch:   the whole replay stream of an online run (DDPG sigma 0.5 / 0.1, or SAC),
+  training batch:   the whole replay stream of an online run (the BCQ authors' DDPG, ddpg-bcq,
+                    with sigma 0.5 / 0.1 as in the thesis; or SAC),
                     one dataset per seed (--seeds, default 2: ...-seed0-v0, ...-seed1-v0):
-    mjxrl dataset generate --kind training --env hopper --algo ddpg --sigma 0.5 --out data/hopper-ddpg0.5-v0
+    mjxrl dataset generate --kind training --env hopper --algo ddpg-bcq --sigma 0.5 \\
+        --out data/hopper-ddpg0.5-v0
   execution batch:  a trained policy held fixed (sigma 0: deterministic; own: its exploration), from
                     a run's newest checkpoint or one RUN/checkpoints/step_<N> folder; one per seed:
     mjxrl dataset generate --kind execution --run runs/hopper-sac --sigma 0 --out data/hopper-sac-exec-v0
@@ -31,7 +33,7 @@ D4RL-layout .hdf5 files (--out ending in .hdf5/.h5).
   of the nearest chunk boundary, at most train.log_interval / 2 env steps away):
     mjxrl dataset generate --kind execution --run runs/hopper-sac --sigma 0 --oracle-horizon 2000 \\
         --out data/hopper-sac-exec-oracle-v0
-    mjxrl dataset generate --kind training --env hopper --algo ddpg --sigma 0.5 --oracle-horizon 2000 \\
+    mjxrl dataset generate --kind training --env hopper --algo ddpg-bcq --sigma 0.5 --oracle-horizon 2000 \\
         --out data/hopper-ddpg0.5-oracle-v0
   inspect / convert:
     mjxrl dataset info data/hopper-ddpg0.5-seed0-v0
@@ -82,7 +84,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     tr = gen.add_argument_group("--kind training")
     tr.add_argument("--env", help="env name (see `mjxrl list`)")
     tr.add_argument(
-        "--algo", help="online learner that generates the stream: ddpg or sac (any `mjxrl list` algo)"
+        "--algo",
+        help="online learner that generates the stream: ddpg-bcq (the BCQ authors' DDPG, the thesis' "
+        "training batches) or sac; any `mjxrl list` algo",
     )
     gen.add_argument(
         "--seeds",
@@ -199,7 +203,7 @@ def _generate_training(args: argparse.Namespace) -> int:
     if args.run or args.num_envs is not None or args.policy_seed:
         _usage("--run/--num-envs/--policy-seed belong to --kind execution")
     if not args.env or not args.algo:
-        _usage("--kind training needs --env ENV and --algo ALGO (ddpg or sac in the thesis)")
+        _usage("--kind training needs --env ENV and --algo ALGO (ddpg-bcq or sac in the thesis)")
     sigma = None
     if args.sigma is not None:
         try:
