@@ -697,6 +697,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if value < 1:
             raise ConfigError(f"{flag} {value}: must be >= 1")
     modes = [f"--{m}" for m in ("brax", "batches", "presets", "samplers", "learner") if getattr(args, m)]
+    if args.breakdown and modes:
+        modes.append("--breakdown")
     if len(modes) > 1:
         raise ConfigError(f"{' and '.join(modes)} are separate measurements: give one per command")
     if args.brax:

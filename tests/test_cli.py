@@ -128,6 +128,7 @@ def test_train_refuses_an_occupied_out_before_compiling(tmp_path, capsys, monkey
         (["--raw-steps", "0"], "--raw-steps 0: must be >= 1"),
         (["--chunks", "-1"], "--chunks -1: must be >= 1"),
         (["--learner", "--samplers"], "--samplers and --learner are separate measurements"),
+        (["--breakdown", "--learner"], "--learner and --breakdown are separate measurements"),
     ],
 )
 def test_bench_bad_input_exit_2(args, message, capsys):
