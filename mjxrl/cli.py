@@ -681,6 +681,7 @@ def _raw_only_intervals(num_envs: int, keep: str = "") -> list[str]:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench
+    from .config import ConfigError
 
     user_keys = " ".join(args.set)
     extra = _raw_only_intervals(args.num_envs, keep=user_keys) if args.no_train and args.num_envs else []
@@ -691,8 +692,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if "algo.update_after" not in user_keys:
         extra.append(f"algo.update_after={base.env.num_envs}")
     cfg = _resolve(args, extra) if extra else base
-    from .config import ConfigError
-
     for flag, value in (("--raw-steps", args.raw_steps), ("--chunks", args.chunks)):
         if value < 1:
             raise ConfigError(f"{flag} {value}: must be >= 1")

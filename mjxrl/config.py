@@ -328,8 +328,8 @@ def _build(cls: type, raw: dict[str, Any], prefix: str) -> Any:
     unknown = sorted(set(raw) - set(fields))
     if unknown:
         names = ", ".join(f"{prefix}{u}" for u in unknown)
-        hints = [f"{sec}.{u}" for u in unknown for sec in _sections_with(u) if f"{sec}." != prefix]
-        hint = f" (did you mean {', '.join(hints)}?)" if hints else ""
+        guesses = [f"{sec}.{u}" for u in unknown for sec in _sections_with(u) if f"{sec}." != prefix]
+        hint = f" (did you mean {', '.join(guesses)}?)" if guesses else ""
         raise ConfigError(
             f"unknown config key(s) {names}{hint}; valid in {prefix or 'top level'}: {', '.join(fields)}"
         )
