@@ -3,13 +3,51 @@
 # Usage on the device machine, after `source .whl/install.sh`:
 #   bash bench/gpu_session.sh learner_brax $OUT   # issue 4 learner rates, issue 5 Brax side by side
 #   bash bench/gpu_session.sh sweep_dmc $OUT      # issue 8 sweep vs single runs, issue 7 DMC raw rates
-part=${1:?part: learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings | precision | firsteval | lsiters}
+part=${1:?part: warp_thesis | warp_raw | warp_aqe | learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings | precision | firsteval | lsiters}
 out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
 BASE_XLA="${XLA_FLAGS:-}"  # whatever the device image sets stays
 CMDBUF="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 stamp() { echo "$1 rc=$2 wall_ms=$(( ($(date +%s%N) - $3) / 1000000 ))" >> "$out/rc.txt"; }
+# Issue 27 (MuJoCo Warp through MJX). Each part fits one 9-minute call; warp must be installed first
+# (shared/device/warp.sh: call 1 stashes part 1, call 2 sources .wpb/install.sh). Every line records
+# physics_impl; thesis mode = 1 env per seed, seeds vmapped.
+thesis_mode() {  # $1 label, $2 algo, $3 seeds, $4 impl, $5 preset, $6 timeout, rest: extra --set
+  local label=$1 a=$2 s=$3 impl=$4 p=$5 lim=$6; shift 6
+  local t0=$(date +%s%N)
+  timeout "$lim" python3 -m mjxrl bench --env "${ENV:-hopper}" --algo "$a" --seeds "$s" --raw-steps 50 --chunks 2 \
+    --set env.physics.impl="$impl" --set env.physics_preset="$p" --set buffer.capacity=100000 \
+    --set train.log_interval=200 "$@" 2>> "$out/${label}_err.txt" \
+    | sed "s/^{/{\"label\": \"$label\", /" >> "$out/thesis_warp.jsonl"
+  stamp "thesis $label ${ENV:-hopper} $a $s $impl $p" "${PIPESTATUS[0]}" "$t0"
+}
+raw_batches() {  # $1 env, $2 impl, $3 preset, $4 batches, $5 timeout
+  local t0=$(date +%s%N)
+  timeout "$5" python3 -m mjxrl bench --env "$1" --algo sac --batches "$4" --raw-steps 50 \
+    --set env.physics.impl="$2" --set env.physics_preset="$3" >> "$out/raw_warp.jsonl" 2>> "$out/raw_err.txt"
+  stamp "raw $1 $2 $3 $4" $? "$t0"
+}
+if [ "$part" = warp_thesis ]; then
+  # (b) hopper SAC thesis mode, 16 seeds: warp faithful (the new auto on a GPU) vs the jax paths.
+  thesis_mode w16 sac 16 warp faithful 200
+  raw_batches hopper warp faithful 1,16,256,4096 120
+  thesis_mode jf16 sac 16 jax fast 150
+  thesis_mode w64 sac 64 warp faithful 120
+fi
+if [ "$part" = warp_raw ]; then
+  # (a) raw physics per env step, batch 1..4096, warp vs jax, faithful (jax also fast).
+  for e in humanoid ant; do raw_batches "$e" warp faithful 1,16,256,4096 100; done
+  for e in hopper humanoid ant; do raw_batches "$e" jax faithful 16,4096 100; done
+  raw_batches humanoid jax fast 16,4096 80
+fi
+if [ "$part" = warp_aqe ]; then
+  # (b, c) AQE thesis mode: hopper 16 seeds warp vs jax fast; humanoid 16 seeds warp; precision.
+  thesis_mode aqe_w16 aqe 16 warp faithful 150
+  thesis_mode aqe_w16_high aqe 16 warp faithful 120 --set train.matmul_precision=high
+  ENV=humanoid thesis_mode hum_aqe_w16 aqe 16 warp faithful 170
+  thesis_mode aqe_jf16 aqe 16 jax fast 130
+fi
 if [ "$part" = learner_brax ] || [ "$part" = learner ]; then
   for s in 1 16; do for a in sac aqe redq tqc; do
     t0=$(date +%s%N)

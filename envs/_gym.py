@@ -54,8 +54,9 @@ def planar_obs(data: mjx.Data, exclude_x: bool, qvel_clip: float | None) -> jax.
 
 
 def cfrc_ext(data: mjx.Data) -> jax.Array:
-    """``[nbody, 6]`` external (contact) force on each body, as set by ``mjx.rne_postconstraint``."""
-    return data._impl.cfrc_ext  # JAX-backend field; MJX keeps it off the public Data
+    """``[nbody, 6]`` external (contact) force on each body, as set by ``mjx.rne_postconstraint``
+    (jax) or MuJoCo Warp's step with ``run_rne_postconstraint`` (warp)."""
+    return data._impl.cfrc_ext  # a backend field on both; MJX keeps it off the public Data
 
 
 def cinert(data: mjx.Data) -> jax.Array:
@@ -108,7 +109,8 @@ class GymTask(MjxEnv):
 
     def step(self, state: State, action: jax.Array) -> State:
         data = self.pipeline_step(state.pipeline_state, action)
-        if self.uses_cfrc_ext:
+        if self.uses_cfrc_ext and self.impl == "jax":
+            # warp computes cfrc_ext inside its step (opt.run_rne_postconstraint, set in _put_model)
             data = mjx.rne_postconstraint(self.mjx_model, data)
         reward, terminated, metrics = self._rewards(state.pipeline_state, data, action)
         return self.make_state(data, self._obs(data), reward, terminated, metrics, state.info)

@@ -28,10 +28,16 @@ with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
     from brax.envs.base import State
     from mujoco import mjx
 
-__all__ = ["State", "Physics", "TaskConfig", "MjxEnv", "gymnasium_asset"]
+__all__ = ["State", "Physics", "TaskConfig", "MjxEnv", "gymnasium_asset", "resolve_impl", "tree_where", "IMPLS"]
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+#: Physics implementations (``env.physics.impl``); "auto" resolves to one of the others (``resolve_impl``).
+IMPLS = ("auto", "jax", "warp")
+#: MuJoCo Warp's overflow bits that mean a buffer was too small and something was dropped (its
+#: ``OverflowType``: NEFC, NJMAX_NNZ, BROADPHASE, NARROWPHASE, CCD, NVMAX). ITERATIONS/LS_ITERATIONS
+#: (the solver stopped at its iteration limit) are the normal case under fixed iteration counts.
+WARP_OVERFLOW_MASK = (1 << 0) | (1 << 1) | (1 << 2) | (1 << 3) | (1 << 4) | (1 << 7)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,9 +54,20 @@ class Physics:
     cone: str = "model"
     # Disable Euler damping (implicit joint damping); MJX runs faster without it. False is faithful.
     disable_eulerdamp: bool = False
+    # Physics implementation: jax (MJX's JAX pipeline), warp (MuJoCo Warp through MJX; GPU, needs
+    # warp-lang), auto (warp on a GPU where warp-lang imports, else jax). docs/envs.md compares them.
+    impl: str = "auto"
+    # warp: contact slots shared by ALL worlds (envs) of one physics call; 0 = sized from the model
+    # (an upper bound on one world's contacts) times the program's largest batch.
+    naconmax: int = 0
+    # warp: constraint rows per world; 0 = sized from the model (limits, equalities, friction loss and
+    # the contact upper bound). An overflow of either stops the run and names the field to raise.
+    njmax: int = 0
 
     def validate(self) -> None:
         """Raise ValueError naming the bad field and the valid choices."""
+        if self.impl not in IMPLS:
+            raise ValueError(f"physics.impl={self.impl!r}; valid: {', '.join(IMPLS)}")
         if self.solver not in ("model", *_SOLVERS):
             raise ValueError(f"physics.solver={self.solver!r}; valid: model, {', '.join(_SOLVERS)}")
         if self.cone not in ("model", *_CONES):
@@ -58,6 +75,111 @@ class Physics:
         for name in ("iterations", "ls_iterations"):
             if getattr(self, name) < 0:
                 raise ValueError(f"physics.{name}={getattr(self, name)} must be >= 0 (0 = model's own)")
+        for name in ("naconmax", "njmax"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"physics.{name}={getattr(self, name)} must be >= 0 (0 = sized from the model)")
+
+
+def warp_available() -> bool:
+    """Whether MJX's Warp backend can run here (warp-lang imports and MJX found mujoco_warp)."""
+    from mujoco.mjx import warp as mjx_warp
+
+    return bool(getattr(mjx_warp, "WARP_INSTALLED", False)) and getattr(mjx_warp, "mujoco_warp", None) is not None
+
+
+def resolve_impl(requested: str, backend: str | None = None) -> str:
+    """The implementation ``env.physics.impl=requested`` runs on ``backend`` (default: JAX's).
+
+    ``auto`` is ``warp`` on a GPU where warp-lang imports, else ``jax``. An explicit ``warp`` without
+    warp-lang raises ValueError saying how to install it.
+    """
+    backend = backend or jax.default_backend()
+    if requested not in IMPLS:
+        raise ValueError(f"physics.impl={requested!r}; valid: {', '.join(IMPLS)}")
+    if requested == "auto":
+        return "warp" if backend == "gpu" and warp_available() else "jax"
+    if requested == "warp" and not warp_available():
+        raise ValueError(
+            "env.physics.impl=warp needs warp-lang (the version mujoco-mjx asks for): "
+            "pip install 'mjxrl[warp]'; or use env.physics.impl=jax"
+        )
+    return requested
+
+
+def tree_where(cond: jax.Array, new: Any, old: Any) -> Any:
+    """``new`` where ``cond`` else ``old``, leaf by leaf, for pytrees that may hold ``mjx.Data``.
+
+    ``mjx.Data`` goes through its own ``Data.where``: on the warp backend some of its fields (the
+    contact buffers shared by all worlds) are not per env and must not be selected per env; on the
+    jax backend it is exactly ``jnp.where`` on every leaf.
+    """
+
+    def select(a, b):
+        if isinstance(b, mjx.Data):
+            return b.where(cond, a)
+        return jnp.where(cond, a, b)
+
+    return jax.tree.map(select, new, old, is_leaf=lambda x: isinstance(x, mjx.Data))
+
+
+def _max_contacts(m: mujoco.MjModel) -> int:
+    """Upper bound on one world's contacts: every geom pair the collision filter admits, times the
+    most contacts MuJoCo's collider makes for that pair of shapes (excluded and explicit pairs too)."""
+    g = mujoco.mjtGeom
+    most = {
+        frozenset([g.mjGEOM_PLANE, g.mjGEOM_SPHERE]): 1,
+        frozenset([g.mjGEOM_PLANE, g.mjGEOM_CAPSULE]): 2,
+        frozenset([g.mjGEOM_PLANE, g.mjGEOM_ELLIPSOID]): 1,
+        frozenset([g.mjGEOM_PLANE, g.mjGEOM_CYLINDER]): 4,
+        frozenset([g.mjGEOM_PLANE, g.mjGEOM_BOX]): 4,
+        frozenset([g.mjGEOM_SPHERE]): 1,
+        frozenset([g.mjGEOM_SPHERE, g.mjGEOM_CAPSULE]): 1,
+        frozenset([g.mjGEOM_CAPSULE]): 2,
+        frozenset([g.mjGEOM_BOX]): 8,
+    }
+    body_parent = m.body_parentid
+    weld = m.body_weldid
+    exclude = {(int(a), int(b)) for a, b in (m.exclude_signature[i] >> 16, m.exclude_signature[i] & 0xFFFF)
+               for i in range(m.nexclude)} if m.nexclude else set()
+    filterparent = not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
+    total = 0
+    for i in range(m.ngeom):
+        for j in range(i + 1, m.ngeom):
+            if not ((m.geom_contype[i] & m.geom_conaffinity[j]) or (m.geom_contype[j] & m.geom_conaffinity[i])):
+                continue
+            bi, bj = int(weld[m.geom_bodyid[i]]), int(weld[m.geom_bodyid[j]])
+            if bi == bj:
+                continue
+            if filterparent and bi != 0 and bj != 0 and (
+                weld[body_parent[bi]] == bj or weld[body_parent[bj]] == bi
+            ):
+                continue
+            if (min(bi, bj), max(bi, bj)) in exclude:
+                continue
+            total += most.get(frozenset([int(m.geom_type[i]), int(m.geom_type[j])]), 4)
+    for k in range(m.npair):
+        total += most.get(frozenset([int(m.geom_type[m.pair_geom1[k]]), int(m.geom_type[m.pair_geom2[k]])]), 4)
+    return max(total, 1)
+
+
+def warp_sizes(m: mujoco.MjModel, physics: Physics, worlds: int) -> tuple[int, int]:
+    """``(naconmax, njmax)`` for MuJoCo Warp: the physics fields where set, else sized from the model.
+
+    naconmax (all worlds of one call) = one world's contact upper bound x ``worlds``; njmax (per world)
+    = limit, equality and friction-loss rows plus that many contacts' rows (pyramidal: 2 (condim - 1)
+    per contact, elliptic: condim), rounded up to a multiple of 8.
+    """
+    contacts = _max_contacts(m)
+    naconmax = physics.naconmax or contacts * max(int(worlds), 1)
+    if physics.njmax:
+        return naconmax, physics.njmax
+    condim = int(max(m.geom_condim.max(initial=1), m.pair_dim.max(initial=1)))
+    per_contact = condim if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC else max(1, 2 * (condim - 1))
+    limits = int(np.sum(m.jnt_limited)) + int(np.sum(m.tendon_limited))
+    equality = 6 * m.neq
+    friction = int(np.sum(m.dof_frictionloss > 0)) + int(np.sum(m.tendon_frictionloss > 0))
+    rows = limits + equality + friction + contacts * per_contact
+    return naconmax, int(-(-rows // 8) * 8)
 
 
 #: Named physics presets. "faithful" keeps the model. "fast": a quarter of the gym models' solver
@@ -170,15 +292,60 @@ class MjxEnv(BraxEnv):
         self.config = config if config is not None else self.config_cls()
         self.physics = physics if physics is not None else Physics()
         self.mj_model = apply_physics(mujoco.MjModel.from_xml_path(xml_path), self.physics)
+        #: The implementation that runs (``env.physics.impl`` resolved on this backend).
+        self.impl = resolve_impl(self.physics.impl)
+        #: Worlds (envs) in the largest physics call of the program (sizes warp's contact buffer);
+        #: the trainer sets it with ``set_worlds`` before tracing.
+        self.worlds = 1
         # This process's own device: mjx's default (jax.devices()[0]) belongs to process 0 in a
         # multi-host run, and a program cannot close over another host's arrays.
-        self.mjx_model = mjx.put_model(self.mj_model, impl="jax", device=jax.local_devices()[0])
+        self.mjx_model = self._put_model(self.mj_model)
         self._init_qpos = jnp.asarray(self.mj_model.qpos0)
         self._nq, self._nv = self.mj_model.nq, self.mj_model.nv
         ctrl_range = np.asarray(self.mj_model.actuator_ctrlrange, dtype=np.float32)
         limited = np.asarray(self.mj_model.actuator_ctrllimited, dtype=bool)
         self.action_low = np.where(limited, ctrl_range[:, 0], -1.0).astype(np.float32)
         self.action_high = np.where(limited, ctrl_range[:, 1], 1.0).astype(np.float32)
+
+    def _put_model(self, mj_model: mujoco.MjModel) -> mjx.Model:
+        """``mj_model`` on this process's device, for ``self.impl``."""
+        device = jax.local_devices()[0]
+        if self.impl == "jax":
+            return mjx.put_model(mj_model, impl="jax", device=device)
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):
+                model = mjx.put_model(mj_model, impl="warp", device=device)
+        except NotImplementedError as e:
+            raise ValueError(
+                f"{type(self).__name__}: MuJoCo Warp does not support this model ({e}); "
+                "use env.physics.impl=jax"
+            ) from e
+        if getattr(self, "uses_cfrc_ext", False):
+            # MJWarp computes cfrc_ext inside its step when asked (mjx.rne_postconstraint is JAX-only).
+            model = model.replace(opt=model.opt.replace(_impl=model.opt._impl.replace(run_rne_postconstraint=True)))
+        return model
+
+    def set_worlds(self, worlds: int) -> None:
+        """Size warp's shared contact buffer for programs that step up to ``worlds`` envs in one call.
+
+        Call before the env is traced (a traced ``pipeline_init`` keeps the size it saw). No effect on jax.
+        """
+        if int(worlds) < 1:
+            raise ValueError(f"worlds={worlds} must be >= 1")
+        self.worlds = int(worlds)
+
+    @property
+    def warp_sizes(self) -> tuple[int, int]:
+        """``(naconmax, njmax)`` warp allocates for ``self.worlds`` worlds (``warp_sizes``)."""
+        return warp_sizes(self.mj_model, self.physics, self.worlds)
+
+    def make_data(self) -> mjx.Data:
+        """A fresh ``mjx.Data`` of this env's implementation (warp: sized by ``warp_sizes``)."""
+        if self.impl == "jax":
+            return mjx.make_data(self.mjx_model, impl="jax")
+        naconmax, njmax = self.warp_sizes
+        with contextlib.redirect_stdout(io.StringIO()):
+            return mjx.make_data(self.mj_model, impl="warp", naconmax=naconmax, njmax=njmax)
 
     @property
     def dt(self) -> float:
@@ -200,7 +367,7 @@ class MjxEnv(BraxEnv):
 
     def pipeline_init(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
         """mjx.Data at (qpos, qvel) after ``mjx.forward`` (positions, contacts, sensors computed)."""
-        data = mjx.make_data(self.mjx_model, impl="jax")
+        data = self.make_data()
         data = data.replace(qpos=qpos, qvel=qvel, ctrl=jnp.zeros(self.mj_model.nu))
         return mjx.forward(self.mjx_model, data)
 
@@ -226,7 +393,14 @@ class MjxEnv(BraxEnv):
 
     @staticmethod
     def make_state(data: mjx.Data, obs: jax.Array, reward, terminated, metrics: dict, info=None) -> State:
-        """Build a ``State`` with float32 reward/done and every metric as float32."""
+        """Build a ``State`` with float32 reward/done and every metric as float32.
+
+        On the warp backend the metrics gain ``physics_overflow`` (1 where MuJoCo Warp dropped contacts
+        or constraint rows: its buffers, sized by ``env.physics.naconmax``/``njmax``, were too small).
+        """
+        if data.impl == mjx.Impl.WARP:
+            overflow = (data._impl.overflow & WARP_OVERFLOW_MASK) != 0
+            metrics = {**metrics, "physics_overflow": overflow}
         return State(
             pipeline_state=data,
             obs=obs.astype(jnp.float32),

@@ -19,7 +19,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .base import State
+from .base import State, tree_where
 
 #: Keys the wrapper keeps in ``State.info`` (all per env, scalar).
 INFO_KEYS = (
@@ -88,7 +88,7 @@ class TrainingEnv:
         """The next start (finished where ``done``) and the advanced pending state of a staged reset."""
         pending, left = info["pending"], info["pending_left"]
         stepped = self.env.advance_reset(pending)
-        pending = jax.tree.map(lambda a, b: jnp.where(left > 0, a, b), stepped, pending)
+        pending = tree_where(left > 0, stepped, pending)
         left = jnp.maximum(left - 1, 0)
 
         def more(carry):
@@ -104,7 +104,7 @@ class TrainingEnv:
         stages = jnp.asarray(self.reset_stages, jnp.int32)
         extra = {
             "key": jnp.where(done, key, info["key"]),
-            "pending": jax.tree.map(lambda a, b: jnp.where(done, a, b), begun, pending),
+            "pending": tree_where(done, begun, pending),
             "pending_left": jnp.where(done, stages, left),
         }
         return self.env.finish_reset(ready), extra
@@ -128,7 +128,7 @@ class TrainingEnv:
         else:
             key, key_reset = jax.random.split(info["key"])
             fresh, extra = self.env.reset(key_reset), {"key": key}
-        merged = jax.tree.map(lambda r, c: jnp.where(done, r, c), fresh, nxt)
+        merged = tree_where(done, fresh, nxt)
         new_info = dict(merged.info)
         new_info.update(
             **extra,

@@ -17,6 +17,7 @@ import numpy as np
 
 from . import buffer
 from .config import Config
+from .envs.base import resolve_impl
 from .train import build, compile_program, seed_keys
 from .types import Transition
 
@@ -319,6 +320,7 @@ def bench(cfg: Config, raw_steps: int, train_chunks: int, skip_train: bool = Fal
         "backend": jax.default_backend(),
         "jax": jax.__version__,
         "matmul_precision": str(jax.config.jax_default_matmul_precision),
+        "physics_impl": resolve_impl(cfg.env.physics.impl),
     }
     out.update(raw_env_rate(cfg, raw_steps))
     if not skip_train:

@@ -249,6 +249,10 @@ class NonFiniteError(UnsafeStateError):
     """The learner of some seed became NaN/Inf; the run stopped before saving that state."""
 
 
+class PhysicsOverflowError(UnsafeStateError):
+    """MuJoCo Warp dropped contacts or constraint rows (``env.physics.naconmax``/``njmax`` too small)."""
+
+
 class ObsRingOverflowError(UnsafeStateError):
     """A shared observation ring overwrote observations that replay rows still read."""
 
@@ -287,10 +291,11 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
     env = c.env
 
     def evaluate(learner, key):
-        state = jax.vmap(env.reset)(jax.random.split(key, episodes))
+        keys = jax.random.split(key, episodes)
         if bias_episodes:
-            extra = jax.vmap(env.reset)(jax.random.split(jax.random.fold_in(key, 1), bias_episodes))
-            state = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), state, extra)
+            keys = jnp.concatenate([keys, jax.random.split(jax.random.fold_in(key, 1), bias_episodes)])
+        # One batch of resets (not two concatenated: warp's Data holds buffers shared by its worlds).
+        state = jax.vmap(env.reset)(keys)
 
         def step(state, alive, k):
             action = c.algo.act(learner, state.obs[:episodes])
@@ -326,7 +331,13 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
             records = jax.tree.map(lambda buf, x: buf.at[t].set(x), records, rec)
             return t + 1, state, alive_next, records
 
-        _, _, _, records = jax.lax.while_loop(cond, body, (jnp.int32(0), state, alive0, records))
+        carry = (jnp.int32(0), state, alive0, records)
+        if getattr(env, "impl", "jax") == "warp":
+            # Under vmap over entries the loop's predicate is batched, which would batch every carry
+            # leaf, warp's shared contact buffers too; a scan over the time limit records the same.
+            _, _, _, records = jax.lax.scan(lambda c, _: (body(c), None), carry, None, length=horizon)[0]
+        else:
+            _, _, _, records = jax.lax.while_loop(cond, body, carry)
         rewards, alive = records["reward"], records["alive"]  # each [T, E + B]
         out = {
             "returns": jnp.sum(rewards[:, :episodes], axis=0),
@@ -421,6 +432,25 @@ def entry_mesh(num_entries: int, wanted: int = 0) -> jax.sharding.Mesh | None:
     return jax.sharding.Mesh(np.asarray(devices[:count]), ("seeds",))
 
 
+def size_physics(c: Components, entries: int, mesh: jax.sharding.Mesh | None = None) -> None:
+    """Tell the env the most worlds one physics call of the programs steps: ``entries`` x the larger of
+    ``env.num_envs`` (collection) and the evaluation batch (``eval_episodes + qbias_episodes``).
+
+    Warp sizes its contact buffer, shared by the worlds of a call, from it; warp's shared buffers are
+    not per entry, so a warp program runs on one device (``train.devices=1``).
+    """
+    from .config import ConfigError
+
+    if getattr(c.env, "impl", "jax") == "warp" and mesh is not None:
+        raise ConfigError(
+            f"env.physics.impl=warp runs on one device, but the entries would be sharded over "
+            f"{mesh.devices.size}; set train.devices=1, or env.physics.impl=jax to shard"
+        )
+    tc = c.cfg.train
+    if hasattr(c.env, "set_worlds"):
+        c.env.set_worlds(entries * max(c.cfg.env.num_envs, tc.eval_episodes + tc.qbias_episodes))
+
+
 def compile_program(
     cfg: Config, points: list[dict[str, float]] | None = None, components: Components | None = None
 ) -> Program:
@@ -441,6 +471,7 @@ def compile_program(
     else:
         entry_seeds, hp = seeds, {}
     mesh = entry_mesh(len(entry_seeds), cfg.train.devices)
+    size_physics(c, len(entry_seeds), mesh)
     if mesh is None:
         shard = replicated = None
         hp_dev = {k: jnp.asarray(v) for k, v in hp.items()} or None
@@ -541,7 +572,9 @@ def run(
     """Train ``cfg`` for ``train.num_env_steps`` env steps per seed; returns (final state, eval rows).
 
     ``on_chunk(env_steps, row, steps_per_second)`` gets each chunk's per-seed metrics (host numpy,
-    leading axis = seed); ``on_eval(env_steps, result)`` gets per-seed returns [S, E] and lengths;
+    leading axis = seed); ``on_eval(env_steps, result)`` gets per-seed returns [S, E] and lengths,
+    every ``train.eval_interval`` env steps and after the run's last chunk (a run that ends off the
+    interval is evaluated at its end too; one stopped by ``should_stop`` is not);
     ``on_checkpoint(state, chunks_done, env_steps)`` is called every ``train.checkpoint_interval``
     env steps and at the end. ``start = (state, chunks_done)`` resumes from a restored checkpoint:
     every chunk is a pure function of (state, chunk index), so a resumed run repeats the
@@ -560,7 +593,7 @@ def run(
     state, first = (prog.place(start[0]), start[1]) if start is not None else (prog.init(prog.keys()), 0)
     evals: list[dict[str, Any]] = []
     eval_every = t.eval_interval // t.log_interval
-    if background_compile(t.background_compile) and num_chunks // eval_every > first // eval_every:
+    if background_compile(t.background_compile) and num_chunks > first:  # (it ends with an evaluation)
         # Trace and lower the chunk first (cached for its first call), so that the background
         # job's Python tracing overlaps the chunk's XLA compile rather than its tracing.
         prog.chunk.lower(state, np.int32(first))
@@ -576,8 +609,9 @@ def run(
             if on_chunk:
                 on_chunk(env_steps, row, t.log_interval * prog.num_entries / max(elapsed, 1e-9))
             raise error
-        if (i + 1) % eval_every == 0:
-            keys = np.stack([eval_key(cfg, int(s), (i + 1) // eval_every) for s in prog.entry_seeds])
+        if (i + 1) % eval_every == 0 or i + 1 == num_chunks:  # every eval_interval, and at the end
+            index = -(-(i + 1) // eval_every)  # the k-th evaluation (the end's: one past the last)
+            keys = np.stack([eval_key(cfg, int(s), index) for s in prog.entry_seeds])
             result = to_host(prog.evaluate(state.learner, keys))
             evals.append({"env_steps": env_steps, **result})
             if on_eval:
@@ -617,6 +651,16 @@ def _unsafe_state(cfg: Config, row: dict[str, np.ndarray], env_steps: int, prog:
             f"buffer.obs_ring_extra = {cfg.buffer.obs_ring_extra:g} of its capacity leaves room for; the "
             "run stopped and that state was not saved. Raise buffer.obs_ring_extra or use "
             "buffer.next_obs=stored."
+        )
+    over = np.flatnonzero(np.asarray(row.get("env/physics_overflow", 0.0)).reshape(-1) > 0)
+    if over.size:
+        names = ", ".join(entry_names(cfg, prog)[int(e)] for e in over)
+        naconmax, njmax = prog.components.env.warp_sizes
+        return PhysicsOverflowError(
+            f"MuJoCo Warp's contact or constraint buffers overflowed for {names} in the chunk ending at "
+            f"{env_steps:,} env steps (contacts or constraint rows were dropped); the run stopped and that "
+            f"state was not saved. Raise env.physics.naconmax (now {naconmax:,}, all worlds of one call) "
+            f"or env.physics.njmax (now {njmax:,} per world), or use env.physics.impl=jax."
         )
     return None
 
