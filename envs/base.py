@@ -122,9 +122,10 @@ def tree_where(cond: jax.Array, new: Any, old: Any) -> Any:
     return jax.tree.map(select, new, old, is_leaf=lambda x: isinstance(x, mjx.Data))
 
 
-def _max_contacts(m: mujoco.MjModel) -> int:
-    """Upper bound on one world's contacts: every geom pair the collision filter admits, times the
-    most contacts MuJoCo's collider makes for that pair of shapes (excluded and explicit pairs too)."""
+def _max_contacts(m: mujoco.MjModel) -> tuple[int, int]:
+    """``(all, world)``: upper bounds on one world's contacts, from every geom pair the collision filter
+    admits (and explicit pairs) times the most contacts MuJoCo's collider makes for that pair of
+    shapes; ``world`` counts only the pairs with a geom of the world body (floor, terrain, walls)."""
     g = mujoco.mjtGeom
     most = {
         frozenset([g.mjGEOM_PLANE, g.mjGEOM_SPHERE]): 1,
@@ -142,7 +143,7 @@ def _max_contacts(m: mujoco.MjModel) -> int:
     exclude = {(int(a), int(b)) for a, b in (m.exclude_signature[i] >> 16, m.exclude_signature[i] & 0xFFFF)
                for i in range(m.nexclude)} if m.nexclude else set()
     filterparent = not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
-    total = 0
+    total = world = 0
     for i in range(m.ngeom):
         for j in range(i + 1, m.ngeom):
             if not ((m.geom_contype[i] & m.geom_conaffinity[j]) or (m.geom_contype[j] & m.geom_conaffinity[i])):
@@ -156,20 +157,38 @@ def _max_contacts(m: mujoco.MjModel) -> int:
                 continue
             if (min(bi, bj), max(bi, bj)) in exclude:
                 continue
-            total += most.get(frozenset([int(m.geom_type[i]), int(m.geom_type[j])]), 4)
+            n = most.get(frozenset([int(m.geom_type[i]), int(m.geom_type[j])]), 4)
+            total += n
+            world += n if 0 in (bi, bj) else 0
     for k in range(m.npair):
-        total += most.get(frozenset([int(m.geom_type[m.pair_geom1[k]]), int(m.geom_type[m.pair_geom2[k]])]), 4)
-    return max(total, 1)
+        g1, g2 = m.pair_geom1[k], m.pair_geom2[k]
+        n = most.get(frozenset([int(m.geom_type[g1]), int(m.geom_type[g2])]), 4)
+        total += n
+        world += n if 0 in (int(weld[m.geom_bodyid[g1]]), int(weld[m.geom_bodyid[g2]])) else 0
+    return max(total, 1), world
+
+
+#: Contacts per world that warp's buffers are sized for at least (MuJoCo Warp's own default nconmax
+#: for a model without height fields or SDFs), when the model admits more (``warp_sizes``).
+WARP_MIN_CONTACTS = 48
+
+
+def contacts_per_world(m: mujoco.MjModel) -> int:
+    """Contacts per world warp's buffers are sized for: the model's upper bound where it is at most
+    the ground contacts' bound or ``WARP_MIN_CONTACTS``; else the larger of those two (all links on
+    the floor at once, plus room for some self-contacts). More is detected as an overflow."""
+    total, world = _max_contacts(m)
+    return min(total, max(world, WARP_MIN_CONTACTS))
 
 
 def warp_sizes(m: mujoco.MjModel, physics: Physics, worlds: int) -> tuple[int, int]:
     """``(naconmax, njmax)`` for MuJoCo Warp: the physics fields where set, else sized from the model.
 
-    naconmax (all worlds of one call) = one world's contact upper bound x ``worlds``; njmax (per world)
-    = limit, equality and friction-loss rows plus that many contacts' rows (pyramidal: 2 (condim - 1)
-    per contact, elliptic: condim), rounded up to a multiple of 8.
+    naconmax (all worlds of one call) = ``contacts_per_world`` x ``worlds``; njmax (per world) = limit,
+    equality and friction-loss rows plus that many contacts' rows (pyramidal: 2 (condim - 1) per
+    contact, elliptic: condim), rounded up to a multiple of 8.
     """
-    contacts = _max_contacts(m)
+    contacts = contacts_per_world(m)
     naconmax = physics.naconmax or contacts * max(int(worlds), 1)
     if physics.njmax:
         return naconmax, physics.njmax
@@ -328,11 +347,15 @@ class MjxEnv(BraxEnv):
     def set_worlds(self, worlds: int) -> None:
         """Size warp's shared contact buffer for programs that step up to ``worlds`` envs in one call.
 
-        Call before the env is traced (a traced ``pipeline_init`` keeps the size it saw). No effect on jax.
+        Drops this env's cached traces of ``reset``/``step``, so later calls see the new size (a program
+        already traced keeps the size it saw: call this before building programs). No effect on jax.
         """
         if int(worlds) < 1:
             raise ValueError(f"worlds={worlds} must be >= 1")
-        self.worlds = int(worlds)
+        if int(worlds) != self.worlds:
+            self.worlds = int(worlds)
+            # reset/step traced before (e.g. by observation_size) saw the old size: trace them anew.
+            self.__dict__.pop("_jitted", None)
 
     @property
     def warp_sizes(self) -> tuple[int, int]:
