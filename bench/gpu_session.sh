@@ -30,10 +30,15 @@ raw_batches() {  # $1 env, $2 impl, $3 preset, $4 batches, $5 timeout
 }
 if [ "$part" = warp_thesis ]; then
   # (b) hopper SAC thesis mode, 16 seeds: warp faithful (the new auto on a GPU) vs the jax paths.
-  thesis_mode w16 sac 16 warp faithful 200
-  raw_batches hopper warp faithful 1,16,256,4096 120
-  thesis_mode jf16 sac 16 jax fast 150
-  thesis_mode w64 sac 64 warp faithful 120
+  thesis_mode w16 sac 16 warp faithful 190
+  raw_batches hopper warp faithful 1,16,256,4096 100
+  thesis_mode jf16 sac 16 jax fast 130
+  thesis_mode w64 sac 64 warp faithful 100
+fi
+if [ "$part" = warp_min ]; then
+  # The one ratio that matters most, for a short call: hopper SAC thesis mode, 16 seeds, warp vs jax fast.
+  thesis_mode w16 sac 16 warp faithful 190
+  thesis_mode jf16 sac 16 jax fast 130
 fi
 if [ "$part" = warp_raw ]; then
   # (a) raw physics per env step, batch 1..4096, warp vs jax, faithful (jax also fast).
@@ -65,7 +70,7 @@ fi
 if [ "$part" = learner_brax ] || [ "$part" = brax ]; then
   t0=$(date +%s%N)
   timeout 300 python3 -m mjxrl bench --env hopper --algo sac --brax --num-envs 128 --steps 102400 \
-    --set env.physics_preset=fast --set train.log_interval=1280 --set train.eval_interval=51200 \
+    --set env.physics_preset=fast --set env.physics.impl=jax --set train.log_interval=1280 --set train.eval_interval=51200 \
     --set train.eval_episodes=5 --set algo.update_after=8192 --set algo.warmup_steps=8192 \
     > "$out/brax.json" 2> "$out/brax_err.txt"
   stamp "brax hopper 128 envs" $? "$t0"
@@ -95,7 +100,7 @@ fi
 if [ "$part" = breakdown ]; then
   # Issue 5 item 3: where a loop iteration's time goes (hopper, SAC, 16 seeds, fast physics).
   t0=$(date +%s%N)
-  timeout 120 python3 -m mjxrl bench --env hopper --algo sac --seeds 16 --breakdown --raw-steps 50 --chunks 2 \
+  timeout 120 python3 -m mjxrl bench --env hopper --algo sac --seeds 16 --breakdown --set env.physics.impl=jax --raw-steps 50 --chunks 2 \
     --set env.physics_preset=fast --set buffer.capacity=100000 --set train.log_interval=200 \
     >> "$out/breakdown.jsonl" 2>> "$out/breakdown_err.txt"
   stamp "breakdown sac 16" $? "$t0"

@@ -371,6 +371,14 @@ def brax_side_by_side(cfg: Config) -> dict[str, Any]:
     _shim_device_put_replicated()
     t, a = cfg.train, cfg.algo
     c = build(cfg)
+    if c.env.impl == "warp":
+        from .config import ConfigError
+
+        raise ConfigError(
+            "bench --brax: brax's training wrappers merge env states with jax.tree.map, which MuJoCo "
+            "Warp's Data does not allow (its contact buffers are shared by all worlds); run the side by "
+            "side with --set env.physics.impl=jax (and our warp rate with a plain bench)"
+        )
     num_evals = t.num_env_steps // t.eval_interval + 1
     brax_points: list[tuple[float, int, float]] = []
     t0 = time.perf_counter()

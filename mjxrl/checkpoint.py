@@ -12,6 +12,8 @@ import json
 import os
 import shutil
 import tempfile
+import zipfile
+import zlib
 from typing import Any
 
 import jax
@@ -24,6 +26,17 @@ FORMAT = 1
 
 class CheckpointError(ValueError):
     """A missing, corrupt or incompatible checkpoint; the message says which and why."""
+
+
+class DamagedCheckpointError(CheckpointError):
+    """A checkpoint whose files cannot be read (cut short by a full disk or a killed copy, altered,
+    missing); an older checkpoint of the same run may still be intact (``complete``)."""
+
+
+#: What reading a damaged ``state.npz`` or ``meta.json`` raises: a truncated or altered zip
+#: (``BadZipFile``, a bad CRC), a cut-off member (``EOFError``), a bad array header (``ValueError``),
+#: a missing array (``KeyError``), an unreadable file (``OSError``).
+_READ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error)
 
 
 def _dir(run_dir: str) -> str:
@@ -85,16 +98,50 @@ def latest(run_dir: str) -> str | None:
     return os.path.join(_dir(run_dir), names[-1]) if names else None
 
 
+def complete(run_dir: str) -> list[str]:
+    """Folders of every complete checkpoint of ``run_dir``, newest first (``--resume`` falls back
+    along this list past damaged ones)."""
+    return [os.path.join(_dir(run_dir), d) for d in sorted(_complete(_dir(run_dir)), reverse=True)]
+
+
+#: Prefix a damaged checkpoint folder is renamed to once a run has resumed from an older one, so
+#: that it no longer counts as the run's newest checkpoint (its files are kept for inspection).
+DAMAGED_PREFIX = "damaged-"
+
+
+def set_aside(path: str) -> str:
+    """Rename the damaged checkpoint folder ``path`` to ``damaged-step_<N>`` beside it; returns the
+    new name."""
+    target = os.path.join(os.path.dirname(path), DAMAGED_PREFIX + os.path.basename(path))
+    if os.path.exists(target):
+        shutil.rmtree(target)
+    os.replace(path, target)
+    return target
+
+
 def read_meta(path: str) -> dict[str, Any]:
-    """The checkpoint's meta.json (CheckpointError if missing or corrupt)."""
+    """The checkpoint's meta.json (DamagedCheckpointError if missing or unreadable, CheckpointError
+    if it is not an mjxrl checkpoint of this format)."""
     try:
         with open(os.path.join(path, "meta.json")) as f:
             meta = json.load(f)
     except (OSError, ValueError) as e:
-        raise CheckpointError(f"checkpoint {path} has no readable meta.json ({e})") from None
+        raise DamagedCheckpointError(f"checkpoint {path} has no readable meta.json ({e})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint {path} is not an mjxrl checkpoint of format {FORMAT}")
     return meta
+
+
+def _load(path: str, names: list[str]) -> list[np.ndarray]:
+    """The arrays ``names`` of ``path/state.npz``, read in full (so a damaged file fails here, with
+    its path, and not later inside jax); DamagedCheckpointError on any read error."""
+    try:
+        with np.load(os.path.join(path, "state.npz")) as data:
+            return [np.asarray(data[n]) for n in names]
+    except _READ_ERRORS as e:
+        raise DamagedCheckpointError(
+            f"checkpoint {path}: state.npz is missing or corrupt ({type(e).__name__}: {e})"
+        ) from None
 
 
 def restore_part(path: str, template: Any, prefix: str) -> Any:
@@ -116,11 +163,7 @@ def restore_part(path: str, template: Any, prefix: str) -> Any:
             f"checkpoint {path} holds a different {prefix.strip('.')} than this config builds "
             f"(e.g. {diff}): use a checkpoint of the same algo and network sizes"
         )
-    try:
-        with np.load(os.path.join(path, "state.npz")) as data:
-            arrays = [data[f"arr_{saved[p]}"] for p in wanted]
-    except (OSError, ValueError, KeyError) as e:
-        raise CheckpointError(f"checkpoint {path}: state.npz is missing or corrupt ({e})") from None
+    arrays = _load(path, [f"arr_{saved[p]}" for p in wanted])
     out = []
     for p, a, t in zip(wanted, arrays, leaves):
         if a.shape[1:] != t.shape[1:] or a.dtype != t.dtype:
@@ -146,11 +189,7 @@ def restore(path: str, template: Any) -> Any:
             f"checkpoint {path} holds a different train-state structure than this config builds "
             "(a structural config field changed, or the checkpoint comes from another mjxrl version)"
         )
-    try:
-        with np.load(os.path.join(path, "state.npz")) as data:
-            arrays = [data[f"arr_{i}"] for i in range(len(leaves))]
-    except (OSError, ValueError, KeyError) as e:
-        raise CheckpointError(f"checkpoint {path}: state.npz is missing or corrupt ({e})") from None
+    arrays = _load(path, [f"arr_{i}" for i in range(len(leaves))])
     for i, (a, t) in enumerate(zip(arrays, leaves)):
         if a.shape != t.shape or a.dtype != t.dtype:
             raise CheckpointError(

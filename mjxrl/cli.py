@@ -36,15 +36,21 @@ def _config_help() -> str:
 
 
 def _add_run_args(p: argparse.ArgumentParser, env_required: bool) -> None:
+    from .config import Number
+
     p.add_argument("--env", required=env_required, help="env name (see `mjxrl list`)")
     p.add_argument("--algo", help="algo name (see `mjxrl list`; default sac)")
-    p.add_argument("--seeds", type=int, help="number of seeds vmapped in one program (train.num_seeds)")
-    p.add_argument("--steps", type=int, help="env steps per seed (train.num_env_steps)")
+    p.add_argument(
+        "--seeds", type=Number(int, 1), help="number of seeds vmapped in one program (train.num_seeds)"
+    )
+    p.add_argument("--steps", type=Number(int, 1), help="env steps per seed (train.num_env_steps)")
     p.add_argument("--config", action="append", default=[], metavar="FILE", help="TOML file(s) of overrides")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="one config override")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .config import Number
+
     parser = argparse.ArgumentParser(
         prog="mjxrl",
         description="Vectorised off-policy deep RL on MJX: env steps, replay and updates in one jitted loop.",
@@ -132,14 +138,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sweep.add_argument(
         "--memory-fraction",
-        type=float,
+        type=Number(float, maximum=1, above=0),
         default=0.8,
         help="fraction of the device's memory the planner lets one program's replay buffers use "
         "(default 0.8)",
     )
     sweep.add_argument(
         "--early-at",
-        type=int,
+        type=Number(int, 1),
         help="env steps of the summary's early-stage column (default min(100K, half the run))",
     )
 
@@ -150,12 +156,18 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=_config_help(),
     )
     _add_run_args(bench, env_required=True)
-    bench.add_argument("--num-envs", type=int, help="envs per seed (env.num_envs)")
+    bench.add_argument("--num-envs", type=Number(int, 1), help="envs per seed (env.num_envs)")
     bench.add_argument(
-        "--raw-steps", type=int, default=200, help="scan length of the raw env measurement (default 200)"
+        "--raw-steps",
+        type=Number(int, 1),
+        default=200,
+        help="scan length of the raw env measurement (default 200)",
     )
     bench.add_argument(
-        "--chunks", type=int, default=2, help="timed training chunks after the compile chunk (default 2)"
+        "--chunks",
+        type=Number(int, 1),
+        default=2,
+        help="timed training chunks after the compile chunk (default 2)",
     )
     bench.add_argument("--no-train", action="store_true", help="measure raw env stepping only")
     bench.add_argument(
@@ -232,16 +244,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="early/late: return at --at env steps; efficiency: env steps to reach --threshold",
     )
     table.add_argument(
-        "--at", type=float, help="env steps (early default 100000; late default: last common evaluation)"
+        "--at",
+        type=Number(float, above=0),
+        help="env steps (early default 100000; late default: last common evaluation)",
     )
-    table.add_argument("--threshold", type=float, help="return to reach (efficiency)")
+    table.add_argument("--threshold", type=Number(float), help="return to reach (efficiency)")
     table.add_argument("--baseline", help="algo (or group label) the ratio columns compare against")
     table.add_argument("--metric", default="return_mean", help="eval.csv column (default return_mean)")
     table.add_argument("--out", help="write .md or .csv (default: print Markdown)")
 
     render = sub.add_parser("render", help="video of a policy rolled out in a run's env (MP4 or GIF)")
     render.add_argument("source", metavar="RUN_DIR_OR_CONFIG", help="run directory, config .json or .toml")
-    render.add_argument("--episodes", type=int, default=1, help="episodes, one after another (default 1)")
+    render.add_argument(
+        "--episodes", type=Number(int, 1), default=1, help="episodes, one after another (default 1)"
+    )
     render.add_argument(
         "--out", help="video file, .mp4 (needs imageio-ffmpeg) or .gif (default video.mp4, else video.gif)"
     )
@@ -252,11 +268,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="auto: trained if the run has a checkpoint, else init; trained: the newest checkpoint's "
         "policy; init: freshly initialised (untrained) params; random: uniform actions",
     )
-    render.add_argument("--seed", type=int, help="PRNG seed of resets, init and actions (default train.seed)")
-    render.add_argument("--max-steps", type=int, help="env steps per episode (default the time limit)")
-    render.add_argument("--width", type=int, default=320, help="frame width in pixels (default 320)")
-    render.add_argument("--height", type=int, default=240, help="frame height in pixels (default 240)")
-    render.add_argument("--fps", type=float, default=30.0, help="target frame rate (real time)")
+    render.add_argument(
+        "--seed", type=Number(int, 0), help="PRNG seed of resets, init and actions (default train.seed)"
+    )
+    render.add_argument(
+        "--max-steps", type=Number(int, 1), help="env steps per episode (default the time limit)"
+    )
+    render.add_argument(
+        "--width", type=Number(int, 1), default=320, help="frame width in pixels (default 320)"
+    )
+    render.add_argument(
+        "--height", type=Number(int, 1), default=240, help="frame height in pixels (default 240)"
+    )
+    render.add_argument(
+        "--fps", type=Number(float, above=0), default=30.0, help="target frame rate (real time)"
+    )
     return parser
 
 
@@ -270,7 +296,17 @@ def _resolve(args: argparse.Namespace, extra_sets: Sequence[str] = ()):
         sets.append(f"train.num_env_steps={args.steps}")
     if getattr(args, "num_envs", None) is not None:
         sets.append(f"env.num_envs={args.num_envs}")
-    return resolve(args.env, args.algo, files=args.config, sets=[*sets, *extra_sets])
+    cfg = resolve(args.env, args.algo, files=args.config, sets=[*sets, *extra_sets])
+    _process_options(cfg)
+    return cfg
+
+
+def _process_options(cfg) -> None:
+    """Settings of the whole process that must precede the first device use (XLA reads its flags
+    when the backend starts): ``train.xla_command_buffers``."""
+    from .train import apply_xla_command_buffers
+
+    apply_xla_command_buffers(cfg.train.xla_command_buffers)
 
 
 def cmd_list() -> int:
@@ -286,10 +322,56 @@ def cmd_list() -> int:
 RESUMABLE_FIELDS = {"train.num_env_steps", "train.checkpoint_interval", "train.tensorboard", "train.devices"}
 
 
-def _resume_config(args: argparse.Namespace):
-    """(config, checkpoint folder, meta) of ``--resume RUN_DIR``; ConfigError on any mismatch."""
+class _Resume:
+    """What ``--resume RUN_DIR`` continues: the config, the checkpoints to try (newest readable first;
+    older ones are the fall-backs past a damaged one), the newest's meta, and notes to print."""
+
+    def __init__(self, cfg, candidates, meta, damaged, edited):
+        self.cfg, self.candidates, self.meta = cfg, candidates, meta
+        self.damaged = damaged  # [(folder, error)] of newer checkpoints whose meta.json is unreadable
+        self.edited = edited  # [(key, value in config.json, value used)]: _edited_fields
+
+    @property
+    def finished(self) -> bool:
+        return int(self.meta["env_steps"]) >= self.cfg.train.num_env_steps
+
+
+def _flat_config(d: dict, prefix: str = "") -> dict:
+    """``{"algo": {"gamma": 0.99}}`` -> ``{"algo.gamma": 0.99}`` (env.task stays one value)."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and k != "task":
+            out.update(_flat_config(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _edited_fields(run_dir: str, saved: dict, used: dict) -> list[tuple[str, Any, Any]]:
+    """``(key, value in config.json, value used)`` of every field where ``run_dir/config.json``
+    differs from the checkpoint's config ``saved`` (a user's edit, or the --steps of a session that
+    stopped before its first checkpoint) and the resume does not use the file's value (``used``: the
+    checkpoint's config with this command's --steps/--set)."""
+    try:
+        with open(os.path.join(run_dir, "config.json")) as f:
+            on_disk = json.load(f)
+    except (OSError, ValueError):
+        return []
+    if not isinstance(on_disk, dict):
+        return []
+    plain = lambda x: _flat_config(json.loads(json.dumps(x, default=str)))
+    disk, ckpt, now = plain(on_disk), plain(saved), plain(used)
+    keys = sorted(set(disk) | set(ckpt))
+    return [
+        (k, disk.get(k), now.get(k)) for k in keys if disk.get(k) != ckpt.get(k) and disk.get(k) != now.get(k)
+    ]
+
+
+def _resume_config(args: argparse.Namespace) -> _Resume:
+    """What ``--resume RUN_DIR`` continues (``_Resume``); ConfigError on any mismatch."""
     from . import checkpoint
     from .config import ConfigError, merge, parse_set, resolve, to_dict
+    from .logging import unfinished_note
 
     given = [
         flag
@@ -309,29 +391,44 @@ def _resume_config(args: argparse.Namespace):
             f"--resume RUN_DIR continues the run there with its own config: leave out {', '.join(given)}; "
             f"only --steps and --set of {', '.join(sorted(RESUMABLE_FIELDS))} may be given"
         )
-    path = checkpoint.latest(args.resume)
-    if path is None:
-        raise ConfigError(f"--resume {args.resume}: no complete checkpoint in {args.resume}/checkpoints")
+    candidates = checkpoint.complete(args.resume)
+    if not candidates:
+        note = unfinished_note(os.path.abspath(args.resume))
+        note = (
+            f": it holds a run {note}; run the same `mjxrl train` command again with --overwrite to "
+            "start it afresh"
+            if note
+            else ""
+        )
+        raise ConfigError(
+            f"--resume {args.resume}: no complete checkpoint in {args.resume}/checkpoints{note}"
+        )
+    damaged, meta = [], None
+    for path in candidates:  # the newest checkpoint whose meta.json reads
+        try:
+            meta = checkpoint.read_meta(path)
+            break
+        except checkpoint.DamagedCheckpointError as e:
+            damaged.append((path, e))
+        except checkpoint.CheckpointError as e:
+            raise ConfigError(f"--resume {args.resume}: {e}") from None
+    if meta is None:
+        raise ConfigError(
+            f"--resume {args.resume}: every checkpoint is damaged ({'; '.join(str(e) for _, e in damaged)})"
+        )
     try:
-        meta = checkpoint.read_meta(path)
         saved = resolve(extra=meta["config"])
-    except (checkpoint.CheckpointError, ConfigError, KeyError) as e:
-        raise ConfigError(f"--resume {args.resume}: {e}") from None
+    except (ConfigError, KeyError) as e:
+        raise ConfigError(f"--resume {args.resume}: checkpoint {candidates[len(damaged)]}: {e}") from None
     sets = list(args.set) + ([f"train.num_env_steps={args.steps}"] if args.steps is not None else [])
     raw = meta["config"]
     for item in sets:  # the user's changes go on top of the saved config
         raw = merge(raw, parse_set(item))
     cfg = resolve(extra=raw)
 
-    def flat(d, prefix=""):
-        out = {}
-        for k, v in d.items():
-            out.update(
-                flat(v, f"{prefix}{k}.") if isinstance(v, dict) and k != "task" else {f"{prefix}{k}": v}
-            )
-        return out
-
-    changed = sorted(k for k, v in flat(to_dict(cfg)).items() if flat(to_dict(saved)).get(k) != v)
+    changed = sorted(
+        k for k, v in _flat_config(to_dict(cfg)).items() if _flat_config(to_dict(saved)).get(k) != v
+    )
     bad = [k for k in changed if k not in RESUMABLE_FIELDS]
     if bad:
         raise ConfigError(
@@ -343,7 +440,25 @@ def _resume_config(args: argparse.Namespace):
             f"--resume: train.num_env_steps={cfg.train.num_env_steps} is below the checkpoint's "
             f"{meta['env_steps']}"
         )
-    return cfg, path, meta
+    edited = _edited_fields(args.resume, to_dict(saved), to_dict(cfg))
+    return _Resume(cfg, candidates[len(damaged) :], meta, damaged, edited)
+
+
+def _edited_note(run_dir: str, edited: list[tuple[str, Any, Any]]) -> str:
+    """The warning for a config.json that differs from the checkpoint's config."""
+    shown = "; ".join(
+        f"{k}: {json.dumps(disk)} in config.json, {json.dumps(used)} used" for k, disk, used in edited[:8]
+    )
+    more = f" and {len(edited) - 8} more" if len(edited) > 8 else ""
+    text = (
+        f"{run_dir}/config.json differs from the config its checkpoint was saved with ({shown}{more}); "
+        "a resume continues the checkpoint's config (with this command's --steps/--set), so these "
+        "values of config.json are discarded and the file is rewritten"
+    )
+    flags = [f"--set {k}={json.dumps(disk)}" for k, disk, _ in edited if k in RESUMABLE_FIELDS]
+    if flags:
+        text += f"; to apply those a resume may change, give {' '.join(flags)}"
+    return text
 
 
 class _StopOnSignal:
@@ -412,16 +527,73 @@ class _NullWriter:
         pass
 
 
+def _restore_intact(res: _Resume, template, run_dir: str):
+    """(state, meta, folder) of the newest of ``res.candidates`` that restores; a damaged newer one is
+    set aside (``checkpoint.set_aside``) once an older one has restored, with a warning."""
+    from . import checkpoint
+    from .config import ConfigError
+
+    damaged = list(res.damaged)
+    for path in res.candidates:
+        try:
+            meta = checkpoint.read_meta(path)
+            state = checkpoint.restore(path, template)
+        except checkpoint.DamagedCheckpointError as e:
+            damaged.append((path, e))
+            continue
+        except checkpoint.CheckpointError as e:
+            raise ConfigError(f"--resume {run_dir}: {e}") from None
+        for bad, e in damaged:
+            kept = checkpoint.set_aside(bad)
+            print(
+                f"mjxrl: warning: {e}; resuming from the newest intact checkpoint, {path} "
+                f"({int(meta['env_steps']):,} env steps per seed); the damaged one is kept as {kept}",
+                file=sys.stderr,
+            )
+        return state, meta, path
+    raise ConfigError(
+        f"--resume {run_dir}: no intact checkpoint ({'; '.join(str(e) for _, e in damaged)}); the run's "
+        "files are untouched"
+    )
+
+
+def _finished_message(out: str, cfg, meta) -> str:
+    steps, log = int(meta["env_steps"]), cfg.train.log_interval
+    return (
+        f"mjxrl train: {out} is finished: its checkpoint is at {steps:,} env steps per seed, its "
+        f"train.num_env_steps; nothing to do (nothing was changed). To train it further: mjxrl train "
+        f"--resume {out} --steps N with N > {steps:,}, a multiple of train.log_interval={log:,} "
+        f"(e.g. --steps {2 * steps})"
+    )
+
+
+def _before_first_checkpoint(out: str, args: argparse.Namespace) -> str:
+    """Clean-up of a NEW run that failed before its first checkpoint: with --overwrite, the run it was
+    replacing is put back; otherwise its files are kept (for the error's diagnosis) and the returned
+    note says the directory cannot be resumed, only overwritten."""
+    from .logging import undo_overwrite
+
+    if args.overwrite and undo_overwrite(out):
+        return f"no checkpoint had been written, so the run {out} held before --overwrite is back in place"
+    return (
+        f"no checkpoint had been written, so {out} cannot be resumed; once the cause is fixed, run the "
+        "same command again with --overwrite (it replaces these files)"
+    )
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from . import checkpoint
-    from .config import ConfigError, to_json
+    from .config import ConfigError, short_run_warnings, to_json
     from .distributed import is_main
-    from .logging import Progress, RunWriter, check_out_dir, prepare_out_dir, record_session
-    from .train import UnsafeStateError, compile_program, run, seed_keys
+    from .logging import Progress, RunWriter, check_out_dir, finish_overwrite, prepare_out_dir, record_session
+    from .sweep import check_fits
+    from .train import UnsafeStateError, build, compile_program, entry_mesh, run, seed_keys
 
-    start, resume_at, init_path = None, None, None
+    start, resume_at, init_path, res = None, None, None, None
     if args.resume:
-        cfg, path, meta = _resume_config(args)
+        res = _resume_config(args)
+        cfg = res.cfg
+        _process_options(cfg)
         out = os.path.abspath(args.resume)
     else:
         if not args.env:
@@ -431,21 +603,33 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.dry_run:
         print(to_json(cfg))
         return 0
+    if res is not None and res.finished:  # nothing to run: no compile, no new session in run.json
+        if res.edited:
+            print(f"mjxrl: warning: {_edited_note(out, res.edited)}", file=sys.stderr)
+        print(_finished_message(out, cfg, res.meta), file=sys.stderr)
+        print(out)
+        return 0
     if not args.resume:
         out = args.out or os.path.join(
             "runs", f"{cfg.env.name}-{cfg.algo.name}-{time.strftime('%Y%m%d-%H%M%S')}"
         )
         if is_main():
             check_out_dir(out, overwrite=args.overwrite)  # refuse before compiling or warm-starting
-    program = compile_program(cfg)
+    components = build(cfg)
+    mesh = entry_mesh(cfg.train.num_seeds, cfg.train.devices)
+    check_fits(cfg, devices=1 if mesh is None else mesh.devices.size, components=components)
+    if is_main():
+        for w in short_run_warnings(cfg) if not args.resume else []:
+            print(f"mjxrl: warning: {w}", file=sys.stderr)
+        if res is not None and res.edited:
+            print(f"mjxrl: warning: {_edited_note(out, res.edited)}", file=sys.stderr)
+    program = compile_program(cfg, components=components)
     if args.resume:
         import jax
 
         template = jax.eval_shape(program.init, seed_keys(cfg))
-        try:
-            start = (checkpoint.restore(path, template), int(meta["chunk"]))
-        except checkpoint.CheckpointError as e:
-            raise ConfigError(f"--resume {args.resume}: {e}") from None
+        state, meta, _ = _restore_intact(res, template, args.resume)
+        start = (state, int(meta["chunk"]))
         resume_at = int(meta["env_steps"])
     else:
         if args.init_from:
@@ -453,64 +637,83 @@ def cmd_train(args: argparse.Namespace) -> int:
             start = (state, 0)
         if is_main():
             out = prepare_out_dir(out, overwrite=args.overwrite)
-    if is_main():
-        writer = RunWriter(out, cfg, tensorboard=cfg.train.tensorboard, resume_at=resume_at)
-        extra = {"init_from": os.path.abspath(init_path)} if init_path else None
-        warnings = record_session(out, resume_at or 0, extra)
-    else:  # another host of a multi-host run: computes its entries, process 0 writes the files
-        writer, warnings, args.quiet = _NullWriter(), [], True
-    progress = Progress(
-        cfg.train.num_env_steps, cfg.train.num_seeds, quiet=args.quiet, start_env_steps=resume_at or 0
-    )
-    for w in warnings:
-        print(
-            f"mjxrl: warning: since the last session of this run, {w}; the resumed run may not "
-            "repeat the uninterrupted one bit for bit",
-            file=sys.stderr,
-        )
-    if not args.quiet:
-        verb = f"resuming at {resume_at:,} env steps" if resume_at is not None else "training"
-        if init_path:
-            verb += f" from the learner of {init_path}"
-        print(
-            f"mjxrl: {verb} {cfg.algo.name} on {cfg.env.name}, {cfg.train.num_seeds} seed(s) -> {out}",
-            file=sys.stderr,
-        )
-        print("mjxrl: compiling (the first chunk includes compile time) ...", file=sys.stderr)
-
-    def on_chunk(env_steps, row, sps):
-        writer.train_row(env_steps, row, sps)
-        progress.chunk(env_steps, sps)
-
-    def on_eval(env_steps, result):
-        progress.eval(writer.eval_row(env_steps, result))
-
+    fresh = is_main() and not args.resume  # a failure before its first checkpoint is cleaned up
     saved = {"env_steps": None}
-
-    def on_checkpoint(state, chunks_done, env_steps):
-        checkpoint.save(out, state, cfg, chunks_done, env_steps)
-        saved["env_steps"] = env_steps
-
-    stopper = _StopOnSignal()
+    writer: Any = _NullWriter()
     try:
-        with stopper:
-            run(
-                cfg,
-                on_chunk=on_chunk,
-                on_eval=on_eval,
-                program=program,
-                on_checkpoint=on_checkpoint,
-                start=start,
-                should_stop=stopper.requested,
+        if is_main():
+            writer = RunWriter(out, cfg, tensorboard=cfg.train.tensorboard, resume_at=resume_at)
+            env = program.components.env
+            # C MuJoCo's plane-capsule contact frame (envs/contacts.py; impl=c is C MuJoCo itself)
+            faithful = env.physics.faithful_contacts or env.impl == "c"
+            extra = {"physics_impl": env.impl, "faithful_contacts": faithful}
+            if init_path:
+                extra["init_from"] = os.path.abspath(init_path)
+            warnings = record_session(out, resume_at or 0, extra)
+        else:  # another host of a multi-host run: computes its entries, process 0 writes the files
+            warnings, args.quiet = [], True
+        progress = Progress(
+            cfg.train.num_env_steps, cfg.train.num_seeds, quiet=args.quiet, start_env_steps=resume_at or 0
+        )
+        for w in warnings:
+            print(
+                f"mjxrl: warning: since the last session of this run, {w}; the resumed run may not "
+                "repeat the uninterrupted one bit for bit",
+                file=sys.stderr,
             )
+        if not args.quiet:
+            verb = f"resuming at {resume_at:,} env steps" if resume_at is not None else "training"
+            if init_path:
+                verb += f" from the learner of {init_path}"
+            print(
+                f"mjxrl: {verb} {cfg.algo.name} on {cfg.env.name}, {cfg.train.num_seeds} seed(s) -> {out}",
+                file=sys.stderr,
+            )
+            print("mjxrl: compiling (the first chunk includes compile time) ...", file=sys.stderr)
+
+        def on_chunk(env_steps, row, sps):
+            writer.train_row(env_steps, row, sps)
+            progress.chunk(env_steps, sps)
+
+        def on_eval(env_steps, result):
+            progress.eval(writer.eval_row(env_steps, result))
+
+        def on_checkpoint(state, chunks_done, env_steps):
+            checkpoint.save(out, state, cfg, chunks_done, env_steps)
+            if saved["env_steps"] is None and fresh and args.overwrite:
+                finish_overwrite(out)  # the new run has proven itself: the replaced one goes now
+            saved["env_steps"] = env_steps
+
+        stopper = _StopOnSignal()
+        try:
+            with stopper:
+                run(
+                    cfg,
+                    on_chunk=on_chunk,
+                    on_eval=on_eval,
+                    program=program,
+                    on_checkpoint=on_checkpoint,
+                    start=start,
+                    should_stop=stopper.requested,
+                )
+        finally:
+            progress.finish()
     except UnsafeStateError as e:
-        last = checkpoint.latest(out)
-        kept = f"the last good checkpoint is {last}" if last else "no checkpoint had been written yet"
-        print(f"\nmjxrl train: error: {e} {kept}; files written so far are kept", file=sys.stderr)
+        writer.close()
+        if fresh and saved["env_steps"] is None:
+            kept = _before_first_checkpoint(out, args)
+        else:
+            last = checkpoint.latest(out)
+            kept = f"the last good checkpoint is {last}; files written so far are kept"
+        print(f"\nmjxrl train: error: {e} {kept}", file=sys.stderr)
         return EXIT_NONFINITE
+    except BaseException:
+        writer.close()
+        if fresh and saved["env_steps"] is None:
+            print(f"mjxrl train: {_before_first_checkpoint(out, args)}", file=sys.stderr)
+        raise
     finally:
         writer.close()
-        progress.finish()
     if stopper.signum is not None:
         print(
             f"mjxrl: stopped by signal {stopper.signum} after {saved['env_steps']:,} env steps per seed; "
@@ -542,8 +745,17 @@ def _sweep_command(args: argparse.Namespace, out: str) -> str:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .config import ConfigError
-    from .logging import OutputDirError, Progress, check_out_dir, prepare_out_dir, record_session
+    from .config import ConfigError, short_run_warnings
+    from .logging import (
+        OutputDirError,
+        Progress,
+        check_out_dir,
+        finish_overwrite,
+        has_checkpoint,
+        prepare_out_dir,
+        record_session,
+        undo_overwrite,
+    )
     from .sweep import check_resume, describe_plan, parse_grid, plan, resume_status, run_sweep
     from .train import UnsafeStateError
 
@@ -596,6 +808,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return 0
     cfg0 = p.configs[0]
     if not args.resume:
+        for w in dict.fromkeys(w for c in p.configs for w in short_run_warnings(c)):
+            print(f"mjxrl: warning: {w}", file=sys.stderr)
         out = args.out or os.path.join(
             "runs", f"sweep-{cfg0.env.name}-{cfg0.algo.name}-{time.strftime('%Y%m%d-%H%M%S')}"
         )
@@ -636,6 +850,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             prog.cfg.train.num_env_steps, len(prog.points) * seeds, quiet=args.quiet, start_env_steps=at
         )
 
+    replacing = {"on": bool(args.overwrite)}  # --overwrite: the old sweep stays until a checkpoint
+
+    def on_chunk(steps, row, sps):
+        progress["p"].chunk(steps, sps)
+        if replacing["on"] and has_checkpoint(out):
+            finish_overwrite(out)
+            replacing["on"] = False
+
     stopper = _StopOnSignal()
     try:
         with stopper:
@@ -643,19 +865,33 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 p,
                 out,
                 on_program=on_program,
-                on_chunk=lambda steps, row, sps: progress["p"].chunk(steps, sps),
+                on_chunk=on_chunk,
                 on_eval=lambda steps, rows: progress["p"].eval(rows),
                 on_program_end=lambda n: progress["p"].finish(),
                 early_at=args.early_at,
                 resume=args.resume,
                 should_stop=stopper.requested,
             )
-    except UnsafeStateError as e:
+    except BaseException as e:
+        if replacing["on"] and not has_checkpoint(out) and undo_overwrite(out):
+            print(
+                f"mjxrl sweep: no checkpoint had been written, so the sweep {out} held before --overwrite "
+                "is back in place",
+                file=sys.stderr,
+            )
+            replacing["on"] = False
+        if not isinstance(e, UnsafeStateError):
+            raise
         print(
             f"\nmjxrl sweep: error: {e}; files written so far and earlier checkpoints are kept in {out}",
             file=sys.stderr,
         )
         return EXIT_NONFINITE
+    if replacing["on"]:  # stopped by a signal right after its first checkpoint, or before any
+        if rows is not None or has_checkpoint(out):
+            finish_overwrite(out)
+        else:
+            undo_overwrite(out)
     if rows is None:
         signum = stopper.signum or 0
         print(
@@ -808,7 +1044,7 @@ def _enable_compile_cache() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``mjxrl`` console script."""
     from .checkpoint import CheckpointError
-    from .config import ConfigError
+    from .config import ConfigError, check_numbers
     from .distributed import DistributedError, initialize_from_env
     from .logging import OutputDirError
     from .render import RenderError
@@ -833,6 +1069,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     try:
+        check_numbers(parser, args)  # every numeric option: finite and within its bounds
         if args.command == "list":
             return cmd_list()
         if args.command == "train":

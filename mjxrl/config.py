@@ -23,6 +23,9 @@ class ConfigError(ValueError):
 
 
 def _f(default: Any, help: str, choices: tuple | None = None, minimum: float | None = None, **kw: Any):
+    """A config field with its help text and checks. ``minimum``/``maximum``: bounds; ``choices``;
+    ``nonfinite``: the non-finite values that mean something in a float field (e.g. ``("inf",)`` =
+    no clip), named in its help; any other NaN/inf is refused. ``vmappable``: see vmappable_keys."""
     meta = {"help": help, "choices": choices, "minimum": minimum, **kw}
     if isinstance(default, (dict, list, tuple)) and not isinstance(default, tuple):
         return field(default_factory=lambda: type(default)(default), metadata=meta)
@@ -169,7 +172,9 @@ class AlgoConfig:
     actor_q: str = _f("min", "critic reduction the actor maximises", choices=("first", "min", "mean"))
     # SAC (stochastic tanh-Gaussian actor).
     init_alpha: float = _f(1.0, "SAC: initial temperature alpha", minimum=0.0, vmappable=True)
-    target_entropy: float = _f(float("nan"), "SAC: entropy target (nan = -dim(A))", vmappable=True)
+    target_entropy: float = _f(
+        float("nan"), "SAC: entropy target (nan = -dim(A))", vmappable=True, nonfinite=("nan",)
+    )
     # Deterministic-actor family (DDPG, TD3, TD3+, SOP, SOP_IG, SAC without entropy).
     squash: str = _f(
         "tanh",
@@ -191,6 +196,7 @@ class AlgoConfig:
         "clip of the target smoothing noise (TD3: 0.5; inf = no clip)",
         minimum=0.0,
         vmappable=True,
+        nonfinite=("inf",),
     )
     target_policy: bool = _f(False, "use a Polyak-averaged target actor in the critic target (DDPG/TD3)")
     normalize_output: bool = _f(False, "SOP output normalisation: mu <- mu / G when G = mean|mu| > 1")
@@ -248,6 +254,13 @@ class TrainConfig:
     )
     matmul_precision: str = _f(
         "default", "jax matmul precision", choices=("default", "high", "highest", "bfloat16", "tensorfloat32")
+    )
+    xla_command_buffers: str = _f(
+        "off",
+        "GPU: run XLA while/conditional loops (MJX's solver and line search) as CUDA-graph command "
+        "buffers, so their predicates stay on the device (XLA_FLAGS --xla_gpu_enable_command_buffer "
+        "with WHILE,CONDITIONAL); per process, set before the first device use; changes no arithmetic",
+        choices=("off", "on"),
     )
     background_compile: str = _f(
         "auto",
@@ -349,7 +362,14 @@ def _build(cls: type, raw: dict[str, Any], prefix: str) -> Any:
         meta = fields[name].metadata
         if meta.get("choices") and value not in meta["choices"]:
             raise ConfigError(f"{where}={value!r}; valid: {', '.join(map(str, meta['choices']))}")
-        if meta.get("minimum") is not None and isinstance(value, (int, float)) and not math.isnan(value):
+        if isinstance(value, float) and not math.isfinite(value):
+            allowed = meta.get("nonfinite", ())
+            if str(value) not in allowed:
+                means = f" (only {' or '.join(allowed)} has a meaning here)" if allowed else ""
+                raise ConfigError(f"{where}={value} is not a finite number{means}")
+            kwargs[name] = value
+            continue
+        if meta.get("minimum") is not None and isinstance(value, (int, float)):
             if value < meta["minimum"]:
                 raise ConfigError(f"{where}={value} must be >= {meta['minimum']}")
         if meta.get("maximum") is not None and isinstance(value, (int, float)) and value > meta["maximum"]:
@@ -475,6 +495,7 @@ def validate(cfg: Config) -> None:
         config_from_overrides(env_class(cfg.env.name).config_cls, cfg.env.task, f"env.task ({cfg.env.name})")
     except (TypeError, ValueError) as e:
         raise ConfigError(str(e)) from None
+    _check_task_finite(cfg, env_class(cfg.env.name).config_cls())
     t = cfg.train
     steps_per_chunk = cfg.env.num_envs
     if t.log_interval % steps_per_chunk:
@@ -528,6 +549,109 @@ def validate(cfg: Config) -> None:
             f"algo.critic_action_layer={a.critic_action_layer} but the critic has {critic_layers} hidden "
             f"layers; valid: 0..{critic_layers - 1}"
         )
+
+
+def short_run_warnings(cfg: Config) -> list[str]:
+    """What a run shorter than its start-up or evaluation intervals will not do (``mjxrl train`` and
+    ``mjxrl sweep`` print these as warnings before they compile)."""
+    t, a = cfg.train, cfg.algo
+    steps = f"train.num_env_steps={t.num_env_steps:,}"
+    out = []
+    if t.num_env_steps <= a.warmup_steps:
+        out.append(
+            f"{steps} <= algo.warmup_steps={a.warmup_steps:,}: every action of the run is uniformly "
+            "random (the policy never acts while collecting)"
+        )
+    if t.num_env_steps < a.update_after:
+        out.append(
+            f"{steps} < algo.update_after={a.update_after:,}: no gradient update happens, so the "
+            "evaluated policy is the untrained initial one"
+        )
+    if t.num_env_steps < t.eval_interval:
+        out.append(
+            f"{steps} < train.eval_interval={t.eval_interval:,}: the only evaluation is the final one "
+            f"at {t.num_env_steps:,} env steps"
+        )
+    return out
+
+
+def _nonfinite(value: Any) -> set[str]:
+    """The non-finite floats in ``value`` (a number or a list of numbers), as strings."""
+    items = value if isinstance(value, (list, tuple)) else [value]
+    return {str(float(v)) for v in items if isinstance(v, float) and not math.isfinite(v)}
+
+
+def _check_task_finite(cfg: Config, defaults: Any) -> None:
+    """``env.task.*`` overrides may hold NaN/inf only where the task's own default does (e.g. the
+    open upper end of hopper's ``healthy_z_range``)."""
+    for key, value in cfg.env.task.items():
+        bad = _nonfinite(value) - _nonfinite(getattr(defaults, key, None))
+        if bad:
+            raise ConfigError(
+                f"env.task.{key}={value!r} holds {', '.join(sorted(bad))}: not a finite number "
+                f"(the default of {cfg.env.name} is {getattr(defaults, key, None)!r})"
+            )
+
+
+class Number:
+    """argparse ``type`` of a numeric CLI option: parses as ``kind`` (int or float); the bounds are
+    checked after parsing by ``check_numbers`` (so a refusal is an exit-2 ConfigError naming the flag,
+    like every other bad value). Floats must be finite unless ``nonfinite`` allows it.
+
+    ``minimum``/``maximum``: inclusive bounds; ``above``: an exclusive lower bound."""
+
+    def __init__(
+        self,
+        kind: type = int,
+        minimum: float | None = None,
+        maximum: float | None = None,
+        above: float | None = None,
+        nonfinite: bool = False,
+    ):
+        self.kind, self.minimum, self.maximum, self.above = kind, minimum, maximum, above
+        self.nonfinite = nonfinite
+        self.__name__ = kind.__name__  # argparse's "invalid int value: 'x'"
+
+    def __call__(self, text: str) -> Any:
+        return self.kind(text)
+
+    def problem(self, value: Any) -> str | None:
+        """What is wrong with a parsed ``value`` (None: it is valid)."""
+        if isinstance(value, float) and not math.isfinite(value) and not self.nonfinite:
+            return "must be a finite number"
+        if self.above is not None and not value > self.above:
+            return f"must be > {self.above:g}" + (
+                f" and <= {self.maximum:g}" if self.maximum is not None else ""
+            )
+        if self.minimum is not None and value < self.minimum:
+            return f"must be >= {self.minimum:g}"
+        if self.maximum is not None and value > self.maximum:
+            return f"must be <= {self.maximum:g}"
+        return None
+
+
+def check_numbers(parser: Any, args: Any) -> None:
+    """Check every numeric option of the (sub)command ``args`` was parsed for against its ``Number``
+    type (ConfigError ``--flag VALUE: must be ...``); a plain ``type=float`` option is still refused
+    NaN/inf. Walks the chosen subparsers only (two commands may give one flag different bounds)."""
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            chosen = getattr(args, action.dest, None)
+            if chosen in action.choices:
+                check_numbers(action.choices[chosen], args)
+            continue
+        value = getattr(args, action.dest, None) if action.option_strings else None
+        if value is None or isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        kind = action.type
+        problem = kind.problem(value) if isinstance(kind, Number) else None
+        if problem is None and isinstance(value, float) and not math.isfinite(value):
+            if not (isinstance(kind, Number) and kind.nonfinite):
+                problem = "must be a finite number"
+        if problem:
+            raise ConfigError(f"{action.option_strings[-1]} {value}: {problem}")
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:
@@ -594,4 +718,5 @@ _PHYSICS_HELP = {
     "ls_iterations": "line-search iterations (0 = model's own)",
     "cone": "friction cone: model | pyramidal | elliptic",
     "disable_eulerdamp": "disable implicit joint damping (faster, less faithful)",
+    "faithful_contacts": "C MuJoCo's plane-capsule contact frame (true) or MJX's own (false)",
 }

@@ -50,8 +50,49 @@ RUN_FILES = (
 RUN_DIRS = ("checkpoints", "tb", "programs")
 
 
+#: Where ``prepare_out_dir(overwrite=True)`` moves the previous run's outputs: they are deleted once
+#: the new run has proven itself (``finish_overwrite``: its first checkpoint, or an offline run's
+#: end), and put back if it fails before that (``undo_overwrite``).
+REPLACED_DIR = ".replaced-run"
+
+
 def _existing_outputs(path: str) -> list[str]:
     return [f for f in RUN_FILES + RUN_DIRS if os.path.exists(os.path.join(path, f))]
+
+
+def has_checkpoint(path: str) -> bool:
+    """Whether the run (or sweep) directory ``path`` holds a complete checkpoint to resume from."""
+    roots = [os.path.join(path, "checkpoints")]
+    programs = os.path.join(path, "programs")
+    if os.path.isdir(programs):
+        roots += [os.path.join(programs, p, "checkpoints") for p in os.listdir(programs)]
+    return any(
+        os.path.isdir(r)
+        and any(
+            d.startswith("step_") and os.path.exists(os.path.join(r, d, "meta.json")) for d in os.listdir(r)
+        )
+        for r in roots
+    )
+
+
+def unfinished_note(path: str) -> str:
+    """For a directory holding a run that stopped before its first checkpoint (no ``checkpoints/``,
+    no ``score.json``, no ``summary.md``): ``"(FILES), which has no checkpoint ..."``, saying it
+    cannot be resumed (and where a run it was replacing is kept); else ""."""
+    existing = _existing_outputs(path)
+    if not existing or has_checkpoint(path) or {"score.json", "summary.md"} & set(existing):
+        return ""
+    note = (
+        f"({', '.join(existing)}) that has no checkpoint (it stopped before its first one), so it cannot "
+        "be resumed"
+    )
+    replaced = os.path.join(path, REPLACED_DIR)
+    if os.path.isdir(replaced):
+        note += (
+            f"; the run it was replacing is kept in {replaced} (--overwrite keeps it there until the new "
+            "run's first checkpoint; move its files back into the directory to restore it)"
+        )
+    return note
 
 
 def check_out_dir(path: str, overwrite: bool = False) -> str:
@@ -59,9 +100,9 @@ def check_out_dir(path: str, overwrite: bool = False) -> str:
     path = os.path.abspath(path)
     existing = _existing_outputs(path)
     if existing and not overwrite:
+        note = unfinished_note(path) or f"({', '.join(existing)})"
         raise OutputDirError(
-            f"--out {path} already holds a run ({', '.join(existing)}); choose another --out "
-            "or pass --overwrite to replace it"
+            f"--out {path} already holds a run {note}; choose another --out or pass --overwrite to replace it"
         )
     if os.path.exists(path) and not os.path.isdir(path):
         raise OutputDirError(f"--out {path} is a file, not a directory; choose a directory")
@@ -69,8 +110,13 @@ def check_out_dir(path: str, overwrite: bool = False) -> str:
 
 
 def prepare_out_dir(path: str, overwrite: bool = False) -> str:
-    """Create ``path`` for a new run. One that holds results is refused, or with ``overwrite`` emptied
-    of the previous run's outputs (``RUN_FILES``, ``RUN_DIRS``; other files stay)."""
+    """Create ``path`` for a new run. One that holds results is refused, or with ``overwrite`` cleared
+    of the previous run's outputs (``RUN_FILES``, ``RUN_DIRS``; other files stay): they are MOVED to
+    ``path/.replaced-run`` and deleted only by ``finish_overwrite`` (once the new run has written its
+    first checkpoint), or put back by ``undo_overwrite`` (it failed before). If ``.replaced-run``
+    already exists (an earlier overwrite died before its first checkpoint), it is kept as it is, the
+    run it holds being the last one that finished a checkpoint, and the outputs of that failed attempt
+    (which has none) are deleted."""
     path = check_out_dir(path, overwrite)
     try:
         os.makedirs(path, exist_ok=True)
@@ -78,17 +124,53 @@ def prepare_out_dir(path: str, overwrite: bool = False) -> str:
         with open(probe, "w") as f:
             f.write("ok")
         os.remove(probe)
-        for name in _existing_outputs(path):
-            target = os.path.join(path, name)
-            if os.path.isdir(target) and not os.path.islink(target):
-                shutil.rmtree(target)
-            else:
-                os.remove(target)
+        existing = _existing_outputs(path)
+        replaced = os.path.join(path, REPLACED_DIR)
+        if existing and overwrite:
+            if os.path.isdir(replaced) and has_checkpoint(path):  # that overwrite had proven itself
+                shutil.rmtree(replaced)
+            if not os.path.isdir(replaced):
+                os.makedirs(replaced)
+                for name in existing:
+                    os.replace(os.path.join(path, name), os.path.join(replaced, name))
+        for name in _existing_outputs(path):  # an attempt that never checkpointed (see above)
+            _remove(os.path.join(path, name))
     except OSError as e:
         raise OutputDirError(
             f"--out {path} is not writable ({e.strerror}); choose a writable directory"
         ) from None
     return path
+
+
+def _remove(target: str) -> None:
+    if os.path.isdir(target) and not os.path.islink(target):
+        shutil.rmtree(target)
+    else:
+        os.remove(target)
+
+
+def finish_overwrite(path: str) -> bool:
+    """Delete the previous run that ``prepare_out_dir(overwrite=True)`` kept in ``path/.replaced-run``
+    (call once the new run has written its first checkpoint). Returns whether there was one."""
+    replaced = os.path.join(path, REPLACED_DIR)
+    if not os.path.isdir(replaced):
+        return False
+    shutil.rmtree(replaced, ignore_errors=True)
+    return True
+
+
+def undo_overwrite(path: str) -> bool:
+    """Put the previous run kept in ``path/.replaced-run`` back in place of the outputs of a new run
+    that failed before its first checkpoint. Returns whether there was one to put back."""
+    replaced = os.path.join(path, REPLACED_DIR)
+    if not os.path.isdir(replaced):
+        return False
+    for name in _existing_outputs(path):
+        _remove(os.path.join(path, name))
+    for name in os.listdir(replaced):
+        os.replace(os.path.join(replaced, name), os.path.join(path, name))
+    os.rmdir(replaced)
+    return True
 
 
 class RunWriter:
@@ -205,6 +287,7 @@ class RunWriter:
                 f.close()
         for w in self._tb or []:
             w.close()
+        self._tb = None  # (closing twice is harmless)
 
 
 def _header(path: str) -> list[str]:
@@ -301,7 +384,10 @@ def _hms(seconds: float) -> str:
 
 #: Keys of the run metadata whose change between sessions of one run is worth a warning (results of a
 #: resumed run are exact only on the same backend, versions and device).
-_COMPARED = ("jax", "jaxlib", "mujoco", "mujoco_mjx", "mjxrl", "backend", "device", "device_count")
+_COMPARED = (
+    "jax", "jaxlib", "mujoco", "mujoco_mjx", "mjxrl", "backend", "device", "device_count",
+    "faithful_contacts",  # a run from before issue 31 resumes with C's plane-capsule frame (envs/contacts.py)
+)
 
 
 def run_metadata() -> dict[str, Any]:

@@ -798,7 +798,7 @@ def plan(ids: Sequence[str], o: Options) -> dict[str, list[Job]]:
             raise ReproduceError(
                 f"--envs {','.join(bad)}: not an env of {', '.join(ids)}; valid: {', '.join(sorted(known))}"
             )
-    if o.scale <= 0 or o.scale > 1:
+    if not 0 < o.scale <= 1:  # (NaN too)
         raise ReproduceError(f"--scale {o.scale:g}: must be in (0, 1] (1 = the thesis' env steps)")
     if o.seeds < 2:
         raise ReproduceError(
@@ -928,6 +928,8 @@ def run(
     """Run the planned jobs of ``ids`` in order until done or out of budget. Returns 0 when every
     job is done, 75 when the budget ran out (run again to continue), 1 when some job failed,
     128+signal when stopped by a signal."""
+    if budget_s is not None and not 0 < budget_s < math.inf:  # before the directory is made
+        raise ReproduceError(f"--budget-s {budget_s:g}: must be a finite number of seconds > 0")
     jobs = [j for js in record_plan(root, ids, o).values() for j in js if j.name.split("/")[0] in ids]
     ledger_path = os.path.join(root, LEDGER_FILE)
     ledger = _read_json(ledger_path, {"jobs": {}})
@@ -1120,9 +1122,18 @@ comparisons (ids):
 
 
 def _options_args(p, ids: str = "+") -> None:
+    from .config import Number
+
     p.add_argument("ids", nargs=ids, metavar="ID", help="comparison ids (see below), or all")
-    p.add_argument("--scale", type=float, default=1.0, help="fraction of the thesis' env steps (default 1)")
-    p.add_argument("--seeds", type=int, default=THESIS_SEEDS, help=f"seeds per run (default {THESIS_SEEDS})")
+    p.add_argument(
+        "--scale",
+        type=Number(float, maximum=1, above=0),
+        default=1.0,
+        help="fraction of the thesis' env steps (default 1)",
+    )
+    p.add_argument(
+        "--seeds", type=Number(int), default=THESIS_SEEDS, help=f"seeds per run (default {THESIS_SEEDS})"
+    )
     p.add_argument("--physics", default="faithful", help="env.physics_preset of every job (default faithful)")
     p.add_argument("--envs", default="", help="comma-separated subset of the comparisons' envs")
     p.add_argument(
@@ -1141,6 +1152,8 @@ def _description() -> str:
 
 def add_parser(sub) -> None:
     import argparse
+
+    from .config import Number
 
     fmt = argparse.RawDescriptionHelpFormatter
     p = sub.add_parser(
@@ -1166,7 +1179,11 @@ def add_parser(sub) -> None:
     r.add_argument(
         "--out", required=True, help="reproduction directory (plan.json, ledger.json, runs/, logs/)"
     )
-    r.add_argument("--budget-s", type=float, help="wall seconds for this invocation (default: no limit)")
+    r.add_argument(
+        "--budget-s",
+        type=Number(float, above=0),
+        help="wall seconds for this invocation (default: no limit)",
+    )
     r.add_argument("--retry-failed", action="store_true", help="run failed jobs again")
     r.add_argument("--dry-run", action="store_true", help="print the plan and the commands, run nothing")
     rep = rs.add_parser("report", help="Markdown report: ours vs the thesis, verdicts, figures")

@@ -587,6 +587,10 @@ def make_table(
             "env steps; an offline run's protocol score (thesis 5.3.2) is its score.json, and "
             "`mjxrl reproduce report` writes chapter 5's tables"
         )
+    if at is not None and not 0 < at < math.inf:  # (NaN too)
+        raise ResultsError(f"--at {at:g}: must be a finite number of env steps > 0")
+    if threshold is not None and not math.isfinite(threshold):
+        raise ResultsError(f"--threshold {threshold:g}: must be a finite return")
     if kind == "efficiency":
         if threshold is None:
             raise ResultsError("--kind efficiency needs --threshold (the return to reach, e.g. 3000)")

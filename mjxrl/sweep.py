@@ -139,12 +139,88 @@ def transition_bytes(cfg: Config, obs_size: int, action_size: int) -> int:
     return row
 
 
-def entry_bytes(cfg: Config) -> int:
-    """Estimated device bytes of one (point, seed) entry: its replay buffer (which dominates)."""
-    from .envs import make as make_env
+def buffer_bytes(cfg: Config, components: Any = None) -> int:
+    """Estimated device bytes of one entry's replay buffer (``transition_bytes`` x capacity).
+    ``components``: ``train.build(cfg)`` if already built (else only the env is made)."""
+    if components is not None:
+        env = components.env
+    else:
+        from .envs import make as make_env
 
-    env = make_env(cfg.env.name, physics=cfg.env.physics, **cfg.env.task)
+        env = make_env(cfg.env.name, physics=cfg.env.physics, **cfg.env.task)
     return cfg.buffer.capacity * transition_bytes(cfg, env.observation_size, env.action_size)
+
+
+def learner_bytes(cfg: Config, components: Any = None) -> int:
+    """Device bytes of one entry's learner state (parameters, target networks, optimiser moments),
+    from its shapes (``jax.eval_shape``: nothing is allocated or compiled), plus one more copy of the
+    actor's and critics' parameters for the gradients of an update. ``components``: as above."""
+    from .train import build
+
+    c = components if components is not None else build(cfg)
+    obs = jax.ShapeDtypeStruct((c.env.observation_size,), np.float32)
+    action = jax.ShapeDtypeStruct(c.space.low.shape, np.float32)
+    state = jax.eval_shape(c.algo.init, jax.random.PRNGKey(0), obs, action)
+    nbytes = lambda tree: sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(tree))
+    grads = [getattr(state, k, None) for k in ("actor", "critic")]
+    return nbytes(state) + nbytes(grads)
+
+
+def entry_bytes(cfg: Config, components: Any = None) -> int:
+    """Estimated device bytes of one (point, seed) entry: its replay buffer (which dominates at thesis
+    sizes) and its learner (``learner_bytes``: which dominates for very wide networks)."""
+    from .train import build
+
+    c = components if components is not None else build(cfg)
+    return buffer_bytes(cfg, c) + learner_bytes(cfg, c)
+
+
+#: Fraction of the device's memory a run's (or a sweep program's) estimate may use by default.
+MEMORY_FRACTION = 0.8
+
+
+def check_fits(
+    cfg: Config, memory_fraction: float = MEMORY_FRACTION, devices: int = 1, components: Any = None
+) -> int:
+    """Refuse (ConfigError, before anything is compiled or written) a run of ``cfg`` whose estimated
+    device memory (``entry_bytes`` x seeds, the seeds spread over ``devices``) is more than
+    ``memory_fraction`` of one device; the message gives the estimate, its parts and the field to
+    lower. Returns the estimate per device. ``components``: ``train.build(cfg)`` if already built."""
+    from .train import build
+
+    c = components if components is not None else build(cfg)
+    seeds = cfg.train.num_seeds
+    per_device = -(-seeds // max(devices, 1))
+    buf, learner = buffer_bytes(cfg, c), learner_bytes(cfg, c)
+    need = (buf + learner) * per_device
+    budget = device_budget(memory_fraction)
+    if need > budget:
+        lower = _lower_hint(cfg, buf, learner)
+        where = f" on each of {devices} devices" if devices > 1 else ""
+        raise ConfigError(
+            f"this run needs about {_gib(need)} of device memory{where}: per seed {_gib(buf)} of replay "
+            f"buffer (buffer.capacity={cfg.buffer.capacity:,}) and {_gib(learner)} of networks, targets, "
+            f"optimiser states and gradients (algo.hidden_sizes={list(cfg.algo.hidden_sizes)}), x "
+            f"{per_device} seed(s); more than the {_gib(budget)} budget ({memory_fraction:.0%} of the "
+            f"device's {_gib(budget / memory_fraction)}): {lower}"
+        )
+    return need
+
+
+def _lower_hint(cfg: Config, buf: int | None = None, learner: int | None = None) -> str:
+    """What to lower when an entry does not fit: the larger of its buffer and its learner."""
+    if buf is None or learner is None:
+        from .train import build
+
+        c = build(cfg)
+        buf, learner = buffer_bytes(cfg, c), learner_bytes(cfg, c)
+    if buf >= learner:
+        return "lower buffer.capacity or --seeds"
+    return "lower algo.hidden_sizes (or algo.critic_hidden_sizes, algo.num_critics) or --seeds"
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:,.2f} GiB" if n >= 2**27 else f"{n / 2**20:,.1f} MiB"
 
 
 def device_budget(fraction: float) -> int:
@@ -169,7 +245,7 @@ def plan(
     files: Sequence[str] = (),
     sets: Sequence[str] = (),
     budget_bytes: int | None = None,
-    memory_fraction: float = 0.8,
+    memory_fraction: float = MEMORY_FRACTION,
     partition: Sequence[Sequence[int]] | None = None,
 ) -> Plan:
     """Resolve and validate every point; group them by structural values; fit groups into memory.
@@ -203,11 +279,12 @@ def plan(
             per_entry = group_bytes[key]
             fit = budget // max(per_entry * num_seeds, 1)
             if fit < 1:
+                cfg = configs[members[0]]
                 raise ConfigError(
                     f"one sweep point x {num_seeds} seeds needs about {per_entry * num_seeds / 2**30:.2f} "
-                    f"GiB of replay buffer, more than the {budget / 2**30:.2f} GiB budget "
-                    f"({memory_fraction:.0%} of the device): lower buffer.capacity or --seeds, or raise "
-                    "--memory-fraction"
+                    f"GiB of device memory (replay buffer, networks and optimiser states), more than the "
+                    f"{budget / 2**30:.2f} GiB budget ({memory_fraction:.0%} of the device): "
+                    f"{_lower_hint(cfg)}, or raise --memory-fraction"
                 )
             parts += [members[start : start + fit] for start in range(0, len(members), fit)]
     else:
@@ -223,7 +300,7 @@ def plan(
             if need > budget:
                 raise ConfigError(
                     f"program {n} ({len(part)} points x {num_seeds} seeds) needs about "
-                    f"{need / 2**30:.2f} GiB of replay buffer, more than the {budget / 2**30:.2f} GiB "
+                    f"{need / 2**30:.2f} GiB of device memory, more than the {budget / 2**30:.2f} GiB "
                     f"budget here ({memory_fraction:.0%} of the device): raise --memory-fraction or use a "
                     "device with more memory"
                 )

@@ -48,12 +48,45 @@ def build(cfg: Config) -> Components:
     """
     if cfg.train.matmul_precision != "default":
         jax.config.update("jax_default_matmul_precision", cfg.train.matmul_precision)
+    apply_xla_command_buffers(cfg.train.xla_command_buffers)
     env = make_env(cfg.env.name, physics=cfg.env.physics, **cfg.env.task)
     episode_length = cfg.env.episode_length or env.episode_length
     train_env = TrainingEnv(env, episode_length)
     space = algos.ActionSpace.from_env(env)
     algo = algos.make(cfg.algo, space)
     return Components(env, train_env, algo, make_buffer(cfg), space, cfg)
+
+
+#: The XLA:GPU command-buffer kinds of ``train.xla_command_buffers=on`` (XLA's defaults plus the loops).
+XLA_COMMAND_BUFFER_FLAG = "--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
+
+
+def apply_xla_command_buffers(setting: str) -> bool:
+    """Add ``XLA_COMMAND_BUFFER_FLAG`` to ``XLA_FLAGS`` for ``setting="on"``; True if it is in effect.
+
+    XLA reads its flags when the first backend starts, so this works only before any device use; a
+    process whose backends already run (or whose XLA_FLAGS already set the option) is left as it is,
+    with a warning where the setting cannot take effect.
+    """
+    import os
+    import warnings
+
+    from jax._src import xla_bridge
+
+    if setting != "on":
+        return False
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_gpu_enable_command_buffer" in flags:
+        return XLA_COMMAND_BUFFER_FLAG in flags.split()
+    if xla_bridge.backends_are_initialized():
+        warnings.warn(
+            "train.xla_command_buffers=on has no effect in this process: its XLA backend already started; "
+            f"set XLA_FLAGS='{XLA_COMMAND_BUFFER_FLAG}' before starting it",
+            stacklevel=2,
+        )
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {XLA_COMMAND_BUFFER_FLAG}".strip()
+    return True
 
 
 def make_buffer(cfg: Config) -> buffer.Buffer:
@@ -289,6 +322,7 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
     cutoff = min(c.cfg.train.qbias_cutoff, horizon)
     gamma = c.cfg.algo.gamma
     env = c.env
+    warp = getattr(env, "impl", "jax") == "warp"
 
     def evaluate(learner, key):
         keys = jax.random.split(key, episodes)
@@ -308,6 +342,8 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
             nxt = jax.vmap(env.step)(state, action)
             finite = jnp.isfinite(nxt.reward) & jnp.all(jnp.isfinite(nxt.obs), axis=-1)
             rec.update(reward=jnp.where(alive & finite, nxt.reward, 0.0), alive=alive)
+            if warp:  # MuJoCo Warp dropped contacts/rows in some episode still running
+                rec["overflow"] = jnp.any(alive & (nxt.metrics["physics_overflow"] > 0))
             return nxt, alive & finite & (nxt.done == 0), rec
 
         # A while loop, not a scan over the time limit: it stops once every episode has ended (the
@@ -320,6 +356,8 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
         }
         if bias_episodes:
             records.update(q=jnp.zeros((horizon, bias_episodes)), entropy=jnp.zeros((horizon, bias_episodes)))
+        if warp:
+            records["overflow"] = jnp.zeros(horizon, bool)
 
         def cond(carry):
             t, _, alive, _ = carry
@@ -332,7 +370,7 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
             return t + 1, state, alive_next, records
 
         carry = (jnp.int32(0), state, alive0, records)
-        if getattr(env, "impl", "jax") == "warp":
+        if warp:
             # Under vmap over entries the loop's predicate is batched, which would batch every carry
             # leaf, warp's shared contact buffers too; a scan over the time limit records the same.
             _, _, _, records = jax.lax.scan(lambda c, _: (body(c), None), carry, None, length=horizon)[0]
@@ -343,6 +381,8 @@ def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Arr
             "returns": jnp.sum(rewards[:, :episodes], axis=0),
             "lengths": jnp.sum(alive[:, :episodes], axis=0, dtype=jnp.int32),
         }
+        if warp:  # popped by the host loops (``pop_eval_overflow``), never written to eval.csv
+            out["physics_overflow"] = jnp.any(records["overflow"]).astype(jnp.float32)
         if not bias_episodes:
             nan = jnp.full((), jnp.nan, jnp.float32)
             return {**out, "q_bias_mean": nan, "q_bias_std": nan}
@@ -613,6 +653,11 @@ def run(
             index = -(-(i + 1) // eval_every)  # the k-th evaluation (the end's: one past the last)
             keys = np.stack([eval_key(cfg, int(s), index) for s in prog.entry_seeds])
             result = to_host(prog.evaluate(state.learner, keys))
+            overflow = pop_eval_overflow(
+                result, prog.components.env, entry_names(cfg, prog), f"{env_steps:,} env steps"
+            )
+            if overflow is not None:
+                raise overflow
             evals.append({"env_steps": env_steps, **result})
             if on_eval:
                 on_eval(env_steps, result)
@@ -626,6 +671,22 @@ def run(
         if stop:
             break
     return state, evals
+
+
+def pop_eval_overflow(result: dict, env: Any, names: list[str], at: int | str) -> Exception | None:
+    """Remove an evaluation's ``physics_overflow`` flags [E] (warp only) from ``result``; the error to
+    raise where any entry overflowed (its returns came from physics with dropped contacts), else None."""
+    flags = result.pop("physics_overflow", None)
+    over = np.flatnonzero(np.asarray(flags if flags is not None else 0.0).reshape(-1) > 0)
+    if not over.size:
+        return None
+    naconmax, njmax = env.warp_sizes
+    return PhysicsOverflowError(
+        f"MuJoCo Warp's contact or constraint buffers overflowed in the evaluation at {at} for "
+        f"{', '.join(names[int(e)] for e in over)} (contacts or constraint rows were dropped); the run "
+        f"stopped before recording it. Raise env.physics.naconmax (now {naconmax:,}, all worlds of one "
+        f"call) or env.physics.njmax (now {njmax:,} per world), or use env.physics.impl=jax."
+    )
 
 
 def entry_names(cfg: Config, prog: Program) -> list[str]:

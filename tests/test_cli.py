@@ -87,7 +87,14 @@ def test_section_as_value_in_a_toml_file(tmp_path, capsys):
 
 
 def test_overwrite_removes_the_old_runs_outputs_and_nothing_else(tmp_path):
-    from mjxrl.logging import RUN_DIRS, RUN_FILES, OutputDirError, prepare_out_dir
+    from mjxrl.logging import (
+        REPLACED_DIR,
+        RUN_DIRS,
+        RUN_FILES,
+        OutputDirError,
+        finish_overwrite,
+        prepare_out_dir,
+    )
 
     out = tmp_path / "run"
     (out / "checkpoints" / "step_000000300000").mkdir(parents=True)
@@ -102,8 +109,11 @@ def test_overwrite_removes_the_old_runs_outputs_and_nothing_else(tmp_path):
     for name in RUN_DIRS:
         (out / name).mkdir(exist_ok=True)
     assert prepare_out_dir(str(out), overwrite=True) == str(out)
-    # The old checkpoints would otherwise win over the new run's in --resume, render, --init-from.
-    assert sorted(os.listdir(out)) == ["notes.txt"]
+    # The old checkpoints would otherwise win over the new run's in --resume, render, --init-from;
+    # they wait in .replaced-run until the new run's first checkpoint (test_hardening.py), then go.
+    assert sorted(os.listdir(out)) == [REPLACED_DIR, "notes.txt"]
+    assert sorted(os.listdir(out / REPLACED_DIR)) == sorted(RUN_FILES + RUN_DIRS)
+    assert finish_overwrite(str(out)) and sorted(os.listdir(out)) == ["notes.txt"]
 
 
 def test_train_refuses_an_occupied_out_before_compiling(tmp_path, capsys, monkeypatch):

@@ -10,6 +10,7 @@ import argparse
 import csv
 import functools
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -597,3 +598,42 @@ def test_cli_bad_input_names_what_is_valid(tmp_path, capsys):
         offline_cli.cmd_offline(cli_args("--dataset", str(bad), "--algo", "bc", "--out", str(done)))
     assert offline_cli.main(["--dataset", str(tmp_path / "missing.hdf5")]) == 2
     assert "mjxrl offline: error: --dataset" in capsys.readouterr().err
+
+
+def test_cli_env_names_the_env_of_a_d4rl_file_without_metadata(point_dataset, tmp_path, monkeypatch):
+    """A D4RL-layout HDF5 file without mjxrl's metadata (as D4RL ships them): ``--env`` names its env,
+    whose observation/action sizes must match; ``--overwrite`` keeps the replaced run until the new
+    one has finished."""
+    import h5py
+
+    ds, _ = point_dataset
+    path = io.save(str(tmp_path / "d4rl.hdf5"), ds, POINT_META)
+    with h5py.File(path, "a") as f:
+        for key in list(f.attrs):
+            del f.attrs[key]
+    sets = [x for item in TINY for x in ("--set", item)]
+    base = ["--dataset", path, "--algo", "bc", "--seeds", "2", "--epochs", "1", "--quiet", *sets]
+    with pytest.raises(ConfigError, match="names no env .* give --env ENV"):
+        offline_cli.cmd_offline(cli_args(*base, "--out", str(tmp_path / "a")))
+    with pytest.raises(ConfigError, match=r"sizes 4/2 but env 'hopper' \(from --env\) has 11/3"):
+        offline_cli.cmd_offline(cli_args(*base, "--env", "hopper", "--out", str(tmp_path / "b")))
+    with pytest.raises(ConfigError, match="unknown env 'nope'"):
+        offline_cli.cmd_offline(cli_args(*base, "--env", "nope"))
+    with_meta = io.save(str(tmp_path / "ours.hdf5"), ds, POINT_META)  # names point: --env must agree
+    with pytest.raises(ConfigError, match="was collected in 'point'"):
+        offline_cli.cmd_offline(cli_args(*[with_meta if a == path else a for a in base], "--env", "hopper"))
+
+    old = tmp_path / "old"
+    old.mkdir()
+    for name in ("config.json", "eval.csv", "score.json"):
+        (old / name).write_text(f"old {name}")
+    args = cli_args(*base, "--env", "point", "--out", str(old), "--overwrite")
+    with monkeypatch.context() as m:
+        m.setattr(loop, "protocol_score", lambda *a: (_ for _ in ()).throw(RuntimeError("died")))
+        with pytest.raises(RuntimeError):
+            offline_cli.cmd_offline(args)
+    assert sorted(os.listdir(old)) == ["config.json", "eval.csv", "score.json"]
+    assert (old / "score.json").read_text() == "old score.json"  # the replaced run is back
+    assert offline_cli.cmd_offline(args) == 0
+    assert json.load(open(old / "config.json"))["env"]["name"] == "point"
+    assert json.load(open(old / "score.json"))["env"] == "point" and not (old / ".replaced-run").exists()

@@ -85,9 +85,18 @@ def test_planner_splits_refuses_and_matches_the_measured_buffer():
     prog = compile_program(p.programs[0].cfg, p.programs[0].hparams)
     state = jax.eval_shape(prog.init, prog.keys())
     measured = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state.buffer))
-    estimate = p.bytes_per_entry * prog.num_entries
+    cfg = p.programs[0].cfg
+    estimate = sweep.buffer_bytes(cfg) * prog.num_entries
     assert prog.num_entries == 6
     assert 0.8 <= estimate / measured <= 1.25, (estimate, measured)  # the factor docs/sweeps.md states
+    # The learner part: exactly its leaves, plus one copy of the actor's and critics' parameters
+    # (the gradients); an entry's estimate is the sum.
+    nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))
+    learner = state.learner
+    assert sweep.learner_bytes(cfg) * prog.num_entries == nbytes(learner) + nbytes(
+        [learner.actor, learner.critic]
+    )
+    assert p.bytes_per_entry == sweep.buffer_bytes(cfg) + sweep.learner_bytes(cfg)
     # A budget for two (point, seed x 2) groups splits the three points into programs of 2 and 1.
     small = sweep.plan("point", "sac", grid, 2, sets=sets, budget_bytes=2 * 2 * p.bytes_per_entry)
     assert [q.points for q in small.programs] == [[0, 1], [2]]
@@ -289,7 +298,8 @@ def test_planner_estimates_each_program_with_its_own_shapes():
     p = sweep.plan("point", "sac", {"buffer.capacity": [1000, 4000]}, 2, sets=TINY, budget_bytes=2**40)
     assert p.structural_keys == ["buffer.capacity"] and len(p.programs) == 2
     small, large = (q["estimated_bytes"] for q in sweep.describe_plan(p)["programs"])
-    assert large == 4 * small > 0
+    learner = 2 * sweep.learner_bytes(p.programs[0].cfg)  # the same networks in both programs
+    assert large - learner == 4 * (small - learner) > 0
     assert p.bytes_per_entry * 2 == large
 
 
@@ -302,6 +312,7 @@ def test_planner_estimate_follows_shared_next_obs():
         prog = compile_program(p.programs[0].cfg, p.programs[0].hparams)
         state = jax.eval_shape(prog.init, prog.keys())
         measured = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state.buffer))
-        assert 0.8 <= p.bytes_per_entry * prog.num_entries / measured <= 1.25, (how, measured)
+        estimate = sweep.buffer_bytes(p.programs[0].cfg) * prog.num_entries
+        assert 0.8 <= estimate / measured <= 1.25, (how, measured)
         sizes[how] = measured
     assert sizes["shared"] < sizes["stored"]

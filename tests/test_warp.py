@@ -17,7 +17,7 @@ pytest.importorskip("warp")
 
 from mjxrl import envs  # noqa: E402
 from mjxrl.envs.base import resolve_impl, tree_where, warp_available, warp_sizes  # noqa: E402
-from test_envs import F32_TOL, PARITY_STEPS, Compiled, check_parity, run_parity  # noqa: E402
+from test_envs import F32_TOL, PARITY_STEPS, Compiled, check_parity, run_parity, steep_ant_pose  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not warp_available(), reason="MJX's warp backend is not importable")
 
@@ -40,6 +40,23 @@ def test_hopper_warp_matches_gymnasium_float32(hopper):
     result = run_parity(hopper, "hopper", PARITY_STEPS)
     check_parity(result, **F32_TOL["hopper"])
     assert 0 < result["num_terminated"] < PARITY_STEPS  # random actions topple it: both flags seen
+
+
+def test_ant_warp_gets_c_mujocos_plane_capsule_frame(hopper):
+    """``env.physics.faithful_contacts`` on warp: MuJoCo Warp's plane-capsule collider (a process-global
+    table, envs/contacts.py) gives C MuJoCo's contact frame, where its own puts (0, 1, 0) for the steep
+    foot; a warp env asking for MuJoCo Warp's own frame in the same process is refused."""
+    env = envs.make("ant", physics={"impl": "warp"})
+    d, steep = steep_ant_pose(env.mj_model)
+    data = env.pipeline_init(jnp.asarray(d.qpos, jnp.float32), jnp.asarray(d.qvel, jnp.float32))
+    imp = data._impl
+    nacon = int(np.asarray(imp.nacon).ravel()[0])
+    for con in d.contact[: d.ncon]:
+        (k,) = [k for k in range(nacon) if sorted(np.asarray(imp.contact__geom[k])) == sorted(con.geom)
+                and np.allclose(imp.contact__pos[k], con.pos, atol=1e-4)]
+        np.testing.assert_allclose(np.asarray(imp.contact__frame[k]), con.frame.reshape(3, 3), atol=1e-5)
+    with pytest.raises(ValueError, match="global to the process"):
+        envs.make("hopper", physics={"impl": "warp", "faithful_contacts": False})
 
 
 def test_warp_sizes_bound_the_contacts_and_follow_the_batch():
@@ -108,3 +125,19 @@ def test_overflow_is_detected_and_stops_the_run(tmp_path, capsys):
     assert rc == 3, err
     assert "env.physics.njmax (now 2 per world)" in err and "overflowed" in err
     assert not (out / "checkpoints").exists() or not any((out / "checkpoints").iterdir())
+
+
+def test_an_evaluation_overflow_is_popped_and_named():
+    """The evaluation's per-entry flags never reach eval.csv; a set one becomes the error to raise."""
+    from mjxrl.train import PhysicsOverflowError, pop_eval_overflow
+
+    env = envs.make("hopper", physics={"impl": "warp"})
+    env.set_worlds(4)
+    clean = {"returns": np.zeros((2, 2)), "physics_overflow": np.zeros(2)}
+    assert pop_eval_overflow(clean, env, ["seed 0", "seed 1"], "400 env steps") is None
+    assert "physics_overflow" not in clean
+    bad = {"returns": np.zeros((2, 2)), "physics_overflow": np.asarray([0.0, 1.0])}
+    err = pop_eval_overflow(bad, env, ["seed 0", "seed 1"], "400 env steps")
+    assert isinstance(err, PhysicsOverflowError) and "physics_overflow" not in bad
+    assert "at 400 env steps for seed 1 " in str(err) and "naconmax (now 56," in str(err)
+    assert pop_eval_overflow({"returns": np.zeros(2)}, env, ["seed 0"], "x") is None  # jax: no flags

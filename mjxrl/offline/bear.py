@@ -78,7 +78,9 @@ class BEARConfig(VAECriticConfig):
     mmd_threshold: float = _f(0.05, "MMD constraint epsilon of the Lagrange step (authors: 0.05)")
     lagrange_lr: float = _f(1e-3, "Adam learning rate of log_lagrange", minimum=0.0)
     log_lagrange_init: float = _f(
-        math.nan, "initial log_lagrange (nan = a N(0, 1) draw per seed, as the authors' torch.randn)"
+        math.nan,
+        "initial log_lagrange (nan = a N(0, 1) draw per seed, as the authors' torch.randn)",
+        nonfinite=("nan",),
     )
     log_lagrange_min: float = _f(-5.0, "lower clip of log_lagrange after each step (authors: -5)")
     log_lagrange_max: float = _f(10.0, "upper clip of log_lagrange (authors' lagrange_thresh: 10)")

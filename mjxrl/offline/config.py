@@ -27,6 +27,11 @@ class OfflineConfig:
     """One offline run: which data, which learner, how long, how it is evaluated and scored."""
 
     dataset: str = _f("", "dataset file (Minari / D4RL HDF5, read by mjxrl.offline.io.load)")
+    env: str = _f(
+        "",
+        "env of the evaluations when the dataset's metadata names none (a D4RL file); empty = the "
+        "metadata's env; given and the metadata names another: refused",
+    )
     algo: str = _f("bail", "offline learner", choices=tuple(sorted(OFFLINE_ALGOS)))
     seeds: int = _f(1, "independent runs vmapped in one program (thesis: 5)", minimum=1)
     seed: int = _f(0, "seed of the first run; seeds are seed, seed+1, ...", minimum=0)
@@ -140,6 +145,11 @@ def resolve(
 
 def validate(cfg: OfflineConfig, algo_cfg: Any) -> None:
     """Cross-field checks; ConfigError names the fields and what is valid."""
+    if cfg.env:
+        from ..envs import list_envs
+
+        if cfg.env not in list_envs():
+            raise ConfigError(f"unknown env {cfg.env!r} (--env); valid: {', '.join(list_envs())}")
     if cfg.epochs <= 0 or cfg.eval_interval_epochs <= 0:
         raise ConfigError(
             f"epochs={cfg.epochs:g} and eval_interval_epochs={cfg.eval_interval_epochs:g} must be > 0"
@@ -153,8 +163,11 @@ def validate(cfg: OfflineConfig, algo_cfg: Any) -> None:
     envelope = getattr(algo_cfg, "envelope_epochs", None)
     if envelope is not None and envelope >= cfg.epochs:
         raise ConfigError(
-            f"algo.envelope_epochs={envelope:g} leaves no policy epochs of epochs={cfg.epochs:g}; "
-            "valid: algo.envelope_epochs < epochs"
+            f"{cfg.algo} first fits its upper envelope for algo.envelope_epochs={envelope:g} epochs and "
+            f"only then trains the policy, so epochs={cfg.epochs:g} (--epochs) leaves no policy epochs; "
+            "valid: algo.envelope_epochs < epochs. The thesis runs 50 envelope epochs of 100; to keep "
+            f"that share in a run of {cfg.epochs:g} epochs add --set algo.envelope_epochs="
+            f"{cfg.epochs / 2:g}, or give --epochs > {envelope:g}"
         )
 
 

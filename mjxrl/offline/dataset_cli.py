@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import sys
@@ -43,6 +44,8 @@ D4RL-layout .hdf5 files (--out ending in .hdf5/.h5).
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``dataset`` (with its ``generate``, ``info``, ``convert`` actions) on ``subparsers``."""
+    from ..config import Number
+
     fmt = argparse.RawDescriptionHelpFormatter
     parser = subparsers.add_parser(
         "dataset",
@@ -72,7 +75,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--seeds K > 1 (the default is 2), each seed's dataset goes to PATH with -seed<seed> inserted "
         "before -v<N> or the extension",
     )
-    gen.add_argument("--steps", type=int, default=1_000_000, help="transitions per dataset (default 1M)")
+    gen.add_argument(
+        "--steps", type=Number(int, 1), default=1_000_000, help="transitions per dataset (default 1M)"
+    )
     gen.add_argument("--format", choices=("minari", "hdf5"), help="default: from the --out extension")
     gen.add_argument("--overwrite", action="store_true", help="replace existing datasets at --out")
     gen.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -90,14 +95,14 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     gen.add_argument(
         "--seeds",
-        type=int,
+        type=Number(int, 1),
         default=2,
         help="datasets per scenario, one per seed (default 2, as in the thesis); training: vmapped "
         "in one program",
     )
     gen.add_argument(
         "--seed",
-        type=int,
+        type=Number(int, 0),
         help="first seed (seeds are SEED..SEED+K-1); training: train.seed (default the preset's); "
         "execution: the PRNG seed of resets and exploration (default 0)",
     )
@@ -112,14 +117,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     ex.add_argument(
         "--num-envs",
-        type=int,
+        type=Number(int, 1),
         help="envs rolled out side by side; divides --steps (default: the most, up to 1000, that "
         "leave each env at least one full episode)",
     )
-    ex.add_argument("--policy-seed", type=int, default=0, help="which of the run's seeds acts (default 0)")
+    ex.add_argument(
+        "--policy-seed", type=Number(int, 0), default=0, help="which of the run's seeds acts (default 0)"
+    )
     gen.add_argument(
         "--oracle-horizon",
-        type=int,
+        type=Number(int),
         metavar="H",
         help="also record oracle continuation returns (thesis 5.3.3: H = 2000): every episode cut at the "
         "time limit, or by the end of the data, is continued by the same policy to H steps and the "
@@ -129,7 +136,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     gen.add_argument(
         "--oracle-gamma",
-        type=float,
+        type=Number(float),
         metavar="GAMMA",
         help="discount of the continuation returns (default 0.99, Table 5.3; must equal the offline "
         "learner's algo.gamma)",
@@ -198,6 +205,7 @@ def _check_oracle_args(args: argparse.Namespace) -> None:
 
 
 def _generate_training(args: argparse.Namespace) -> int:
+    from ..config import ConfigError
     from . import generate, io
 
     if args.run or args.num_envs is not None or args.policy_seed:
@@ -210,6 +218,8 @@ def _generate_training(args: argparse.Namespace) -> int:
             sigma = float(args.sigma)
         except ValueError:
             _usage(f"--sigma {args.sigma!r} is not a number (DDPG's exploration noise std, e.g. 0.5)")
+        if not math.isfinite(sigma) or sigma < 0:
+            _usage(f"--sigma {args.sigma}: must be a finite number >= 0 (DDPG's exploration noise std)")
     if args.steps < 1 or args.seeds < 1:
         _usage(f"--steps {args.steps} and --seeds {args.seeds} must be >= 1")
     _check_oracle_args(args)
@@ -221,6 +231,14 @@ def _generate_training(args: argparse.Namespace) -> int:
     paths = output_paths(args.out, [cfg.train.seed + i for i in range(cfg.train.num_seeds)])
     for path in paths:  # refuse before hours of training, not after
         io.check_target(path, args.format, args.overwrite)
+    from ..sweep import check_fits
+    from ..train import entry_mesh
+
+    mesh = entry_mesh(cfg.train.num_seeds, cfg.train.devices)  # its buffer holds every --steps transition
+    try:
+        check_fits(cfg, devices=1 if mesh is None else mesh.devices.size)
+    except ConfigError as e:
+        _usage(f"{e} (a training batch keeps every step: buffer.capacity = --steps)")
     progress = _progress(cfg.train.num_env_steps, cfg.train.num_seeds, args.quiet)
     if not args.quiet:
         oracle = (
@@ -330,9 +348,16 @@ def handle(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``mjxrl dataset ARGS`` on its own (also what ``mjxrl.cli`` dispatches to)."""
+    from ..config import ConfigError, check_numbers
+
     parser = argparse.ArgumentParser(prog="mjxrl")
     add_parser(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["dataset", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        check_numbers(parser, args)  # (``mjxrl dataset`` checks them in mjxrl.cli.main)
+    except ConfigError as e:
+        print(f"mjxrl dataset {getattr(args, 'dataset_command', '')}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
     return handle(args)
 
 

@@ -37,8 +37,8 @@ import numpy as np
 from ..config import ConfigError, merge
 from ..envs import PHYSICS_PRESETS
 from ..envs import make as make_env
-from ..logging import EVAL_COLUMNS, _fmt, _hms, prepare_out_dir
-from ..train import BackgroundCompile, background_compile, make_evaluate
+from ..logging import EVAL_COLUMNS, _fmt, _hms, finish_overwrite, prepare_out_dir, undo_overwrite
+from ..train import BackgroundCompile, background_compile, make_evaluate, pop_eval_overflow
 from .base import Dataset, OfflineAlgorithm
 from .config import OfflineConfig, Schedule, run_config_dict, schedule
 from .registry import get
@@ -75,6 +75,20 @@ def eval_key(cfg: OfflineConfig, seed_index: int, eval_index: int) -> jax.Array:
     return jax.random.fold_in(jax.random.fold_in(root, 0x5EED), eval_index)
 
 
+def with_env(meta: dict[str, Any], cfg: OfflineConfig) -> dict[str, Any]:
+    """``meta`` with ``cfg.env`` (``--env``) as its env, for a dataset whose metadata names none (a
+    D4RL file); ConfigError if the metadata names another env. ``cfg.env`` empty: ``meta`` itself."""
+    if not cfg.env:
+        return meta
+    named = meta.get("env")
+    if named and named != cfg.env:
+        raise ConfigError(
+            f"--env {cfg.env}: the dataset {cfg.dataset or ''} was collected in {named!r} (its metadata); "
+            f"leave out --env, or give --env {named}"
+        )
+    return meta if named else {**meta, "env": cfg.env}
+
+
 def make_eval_env(meta: dict[str, Any]) -> tuple[Any, int]:
     """(raw task, time limit) of the env the dataset was made in, from ``meta["env"]``/``["env_config"]``.
 
@@ -85,7 +99,10 @@ def make_eval_env(meta: dict[str, Any]) -> tuple[Any, int]:
     """
     name = meta.get("env")
     if not name:
-        raise ConfigError("the dataset's metadata names no env (meta['env']); cannot evaluate")
+        raise ConfigError(
+            "the dataset's metadata names no env (meta['env']; e.g. a D4RL file), so its policies cannot "
+            "be evaluated: give --env ENV (the env it was collected in; see `mjxrl list`)"
+        )
     raw = dict(meta.get("env_config") or {})
     if any(k in raw for k in ("task", "physics_preset", "num_envs")):
         task = dict(raw.get("task") or {})
@@ -145,7 +162,8 @@ def make_evaluate_offline(algo: OfflineAlgorithm, env: Any, horizon: int, episod
 
     def run(learner, key):
         out = evaluate(learner, key)
-        return {"returns": out["returns"], "lengths": out["lengths"]}
+        keep = ("returns", "lengths", "physics_overflow")  # the last on warp only (checked, then popped)
+        return {k: v for k, v in out.items() if k in keep}
 
     return run
 
@@ -159,6 +177,7 @@ class Program(NamedTuple):
     init: Callable
     chunk: Callable
     evaluate: Callable
+    env: Any = None  # the evaluation env (its physics sizes name the fields of an overflow error)
 
 
 #: XLA compiler options of every offline program (``jax.jit(compiler_options=...)``); None = XLA's
@@ -179,13 +198,15 @@ def compile_program(
     asking for ``returns = "oracle"`` on a dataset without matching continuation returns is refused
     first (``returns.check_returns``: ConfigError naming ``cfg.dataset``).
     """
+    meta = with_env(meta, cfg)
     check_returns(algo_cfg, dataset, meta, cfg.dataset or "(given in memory)")
     env, horizon = make_eval_env(meta)
     obs_size, action_size = int(dataset.obs.shape[-1]), int(dataset.action.shape[-1])
     if env.observation_size != obs_size or env.action_size != action_size:
+        named = "--env" if cfg.env else "the dataset's metadata"
         raise ConfigError(
-            f"dataset has obs/action sizes {obs_size}/{action_size} but env {meta.get('env')!r} has "
-            f"{env.observation_size}/{env.action_size}"
+            f"dataset has obs/action sizes {obs_size}/{action_size} but env {meta.get('env')!r} (from "
+            f"{named}) has {env.observation_size}/{env.action_size}: not the env it was collected in"
         )
     algo_cfg = with_dataset_horizon(algo_cfg, horizon)
     algo = get(cfg.algo).make(algo_cfg, obs_size, action_size)
@@ -195,12 +216,14 @@ def compile_program(
         key_init, key_train = jax.random.split(key)
         return RunState(algo.init(key_init, data), key_train)
 
+    if hasattr(env, "set_worlds"):  # warp: its shared contact buffer covers every evaluated episode
+        env.set_worlds(cfg.seeds * cfg.eval_episodes)
     options = COMPILER_OPTIONS if compiler_options is None else compiler_options
     jit = functools.partial(jax.jit, compiler_options=options)
     init = jit(jax.vmap(init_one, in_axes=(0, None)))
     chunk = jit(jax.vmap(make_chunk(algo, sched), in_axes=(0, None, None)), donate_argnums=0)
     evaluate = jit(jax.vmap(make_evaluate_offline(algo, env, horizon, cfg.eval_episodes)))
-    return Program(algo, algo_cfg, sched, init, chunk, evaluate)
+    return Program(algo, algo_cfg, sched, init, chunk, evaluate, env)
 
 
 def protocol_score(eval_means: np.ndarray, last: int) -> dict[str, Any]:
@@ -302,6 +325,7 @@ def run_offline(
     """
     if algo_cfg is None:
         algo_cfg = get(cfg.algo).config_cls()
+    meta = with_env(meta, cfg)
     prog = program or compile_program(cfg, algo_cfg, dataset, meta)
     algo_cfg, sched = prog.algo_cfg, prog.schedule
     out_dir = out_dir or cfg.out or None
@@ -309,7 +333,11 @@ def run_offline(
     writer = None
     if out_dir:
         out_dir = prepare_out_dir(out_dir, overwrite=overwrite)
-        writer = OfflineWriter(out_dir, run_config_dict(cfg, algo_cfg, meta), seeds)
+        try:
+            writer = OfflineWriter(out_dir, run_config_dict(cfg, algo_cfg, meta), seeds)
+        except BaseException:
+            undo_overwrite(out_dir)
+            raise
     stream = stream if stream is not None else sys.stdout
 
     def say(text: str) -> None:
@@ -323,16 +351,16 @@ def run_offline(
         + (f" -> {out_dir}" if out_dir else "")
     )
     start = time.time()
-    state = prog.init(seed_keys(cfg), dataset)
-    # Off the CPU, the evaluation program (MJX) compiles in a thread while the first chunk runs.
-    evaluate = prog.evaluate
-    if sched.num_evals and background_compile():
-        keys_spec = jax.ShapeDtypeStruct((cfg.seeds, 2), jnp.uint32)
-        evaluate = BackgroundCompile(prog.evaluate, state.learner, keys_spec)
-    evals: list[dict[str, Any]] = []
-    policy_start = prog.algo.policy_start(dataset.size, sched.batch_size)
-    evaluated_since = None  # wall time when the first evaluated chunk started (for the ETA)
     try:
+        state = prog.init(seed_keys(cfg), dataset)
+        # Off the CPU, the evaluation program (MJX) compiles in a thread while the first chunk runs.
+        evaluate = prog.evaluate
+        if sched.num_evals and background_compile():
+            keys_spec = jax.ShapeDtypeStruct((cfg.seeds, 2), jnp.uint32)
+            evaluate = BackgroundCompile(prog.evaluate, state.learner, keys_spec)
+        evals: list[dict[str, Any]] = []
+        policy_start = prog.algo.policy_start(dataset.size, sched.batch_size)
+        evaluated_since = None  # wall time when the first evaluated chunk started (for the ETA)
         for i in range(sched.num_evals):
             t0 = time.perf_counter()
             state, row = prog.chunk(state, dataset, jnp.asarray(i, jnp.int32))
@@ -359,6 +387,11 @@ def run_offline(
                 evaluated_since = time.time() - (time.perf_counter() - t0)
             keys = jnp.stack([eval_key(cfg, s, i + 1) for s in range(cfg.seeds)])
             result = jax.device_get(evaluate(state.learner, keys))
+            overflow = pop_eval_overflow(
+                result, prog.env, [f"seed {cfg.seed + s}" for s in range(cfg.seeds)], f"epoch {epoch:g}"
+            )
+            if overflow is not None:
+                raise overflow
             evals.append({"epoch": epoch, "updates": updates, **result})
             if writer:
                 writer.eval_rows(epoch, updates, result)
@@ -381,9 +414,19 @@ def run_offline(
         )
         if writer:
             writer.score(score)
+    except BaseException:  # --overwrite: the replaced run stays until this one has finished
+        if writer:
+            writer.close()
+            if undo_overwrite(out_dir):
+                print(
+                    f"mjxrl offline: the run failed; the previous run in {out_dir} is back", file=sys.stderr
+                )
+        raise
     finally:
         if writer:
             writer.close()
+    if writer:
+        finish_overwrite(out_dir)  # the new run is complete: the replaced one goes
     say(
         f"score (mean of the last {score['score_evals']} evals per seed, over seeds): "
         f"{score['score_mean']:.1f} ± {score['score_std']:.1f}"

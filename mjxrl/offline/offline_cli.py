@@ -50,6 +50,8 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``offline`` subcommand to ``mjxrl``'s subparsers; returns its parser."""
+    from ..config import Number
+
     p = subparsers.add_parser(
         "offline",
         help="train an offline learner (bail, pbail, bc, marwil, bcq, bear) on a dataset file",
@@ -64,8 +66,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("--dataset", required=True, metavar="PATH", help="dataset file (Minari or D4RL HDF5)")
     p.add_argument("--algo", default=None, help="bail | pbail | bc | marwil | bcq | bear (default bail)")
-    p.add_argument("--seeds", type=int, help="number of seeds vmapped in one program (default 1; thesis 5)")
-    p.add_argument("--epochs", type=float, help="epochs of dataset.size samples each (default 100)")
+    p.add_argument(
+        "--env",
+        help="env the dataset was collected in, for the evaluations (see `mjxrl list`): needed for a "
+        "file without mjxrl's metadata (e.g. a D4RL HDF5 file); its observation and action sizes must "
+        "match the dataset's; must agree with the env a dataset's metadata names",
+    )
+    p.add_argument(
+        "--seeds",
+        type=Number(int, 1),
+        help="number of seeds vmapped in one program (default 1; thesis 5)",
+    )
+    p.add_argument(
+        "--epochs", type=Number(float, above=0), help="epochs of dataset.size samples each (default 100)"
+    )
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="a run field, or algo.FIELD=VALUE"
     )
@@ -84,7 +98,13 @@ def cmd_offline(args: argparse.Namespace) -> int:
     from .config import resolve, run_config_dict
 
     cfg, algo_cfg = resolve(
-        args.algo, args.set, dataset=args.dataset, seeds=args.seeds, epochs=args.epochs, out=args.out
+        args.algo,
+        args.set,
+        dataset=args.dataset,
+        seeds=args.seeds,
+        epochs=args.epochs,
+        out=args.out,
+        env=args.env,
     )
     if args.dry_run:
         print(json.dumps(run_config_dict(cfg, algo_cfg), indent=2, sort_keys=True))
@@ -111,7 +131,7 @@ def cmd_offline(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (``python -m mjxrl.offline.offline_cli ...``) with the same error handling."""
-    from ..config import ConfigError
+    from ..config import ConfigError, check_numbers
     from ..logging import OutputDirError
 
     parser = argparse.ArgumentParser(prog="mjxrl")
@@ -119,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     add_parser(sub)
     args = parser.parse_args(["offline", *(sys.argv[1:] if argv is None else argv)])
     try:
+        check_numbers(parser, args)  # (``mjxrl offline`` checks them in mjxrl.cli.main)
         return cmd_offline(args)
     except (ConfigError, OutputDirError) as e:
         print(f"mjxrl offline: error: {e}", file=sys.stderr)
