@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import importlib.util
 import io
 import math
@@ -300,8 +301,7 @@ class DmcTask(MjxEnv):
 
     def initial_data(self, init: dict[str, jax.Array]) -> mjx.Data:
         """``mjx.Data`` of ``init`` (zero qvel, act, ctrl and time) before dm_control's ``after_reset``."""
-        data = mjx.make_data(self.mjx_model, impl="jax")
-        return data.replace(qpos=init["qpos"])
+        return self.make_data().replace(qpos=init["qpos"])
 
     def episode_info(self, init: dict[str, jax.Array]) -> dict[str, jax.Array]:
         """Per-episode constants kept in ``State.info`` (default: none)."""
@@ -330,14 +330,18 @@ class DmcTask(MjxEnv):
 
     def advance_reset(self, pending: dict[str, Any]) -> dict[str, Any]:
         """One settling stage: a physics step with zero control (dm_control's ``physics.step()``)."""
-        data = pending["data"]
-        data = mjx.step(self.mjx_model, data.replace(ctrl=jnp.zeros_like(data.ctrl)))
+        data = pending["data"].replace(ctrl=jnp.zeros_like(pending["data"].ctrl))
+        data = self.cphysics.step(data, 1) if self.impl == "c" else mjx.step(self.mjx_model, data)
         return {"init": pending["init"], "data": data}
 
     def finish_reset(self, pending: dict[str, Any]) -> State:
         """The reset's last part: time set to 0, dm_control's ``after_reset`` forward, the observation."""
         init, data = pending["init"], pending["data"]
-        data = mjx.forward(self.mjx_model_noact, data.replace(time=jnp.zeros_like(data.time)))
+        data = data.replace(time=jnp.zeros_like(data.time))
+        if self.impl == "c":
+            data = self.cphysics.forward(data, noact=True)
+        else:
+            data = mjx.forward(self.mjx_model_noact, data)
         info = self.episode_info(init)
         _, metrics = self._reward(data, info)
         metrics = jax.tree.map(jnp.zeros_like, metrics)
@@ -350,8 +354,34 @@ class DmcTask(MjxEnv):
             pending = jax.lax.fori_loop(0, self.reset_stages, lambda _, p: self.advance_reset(p), pending)
         return self.finish_reset(pending)
 
+    def _sync(self, data: mjx.Data) -> mjx.Data:
+        """``sync_position_velocity`` on jax or warp. MJX's stage functions past kinematics are
+        JAX-only, so on warp a full ``forward`` at the new state stands in, with the acceleration-stage
+        sensors put back to the last sub-step's values (``mj_step1`` keeps them)."""
+        if self.impl != "warp":
+            return sync_position_velocity(self.mjx_model, data)
+        acc = self._acc_sensor_index
+        synced = mjx.forward(self.mjx_model, data)
+        if acc.size == 0:
+            return synced
+        return synced.replace(sensordata=synced.sensordata.at[acc].set(data.sensordata[acc]))
+
+    @functools.cached_property
+    def _acc_sensor_index(self) -> np.ndarray:
+        m = self.mj_model
+        acc = [
+            np.arange(m.sensor_adr[i], m.sensor_adr[i] + m.sensor_dim[i])
+            for i in range(m.nsensor)
+            if m.sensor_needstage[i] == mujoco.mjtStage.mjSTAGE_ACC
+        ]
+        return np.concatenate(acc).astype(np.int32) if acc else np.zeros(0, np.int32)
+
     def step(self, state: State, action: jax.Array) -> State:
-        data = sync_position_velocity(self.mjx_model, self.pipeline_step(state.pipeline_state, action))
+        if self.impl == "c":  # C MuJoCo: the sub-steps, then mj_step1 itself (dm_control's legacy step)
+            data = state.pipeline_state.replace(ctrl=action)
+            data = self.cphysics.step(data, self.config.frame_skip, step1=True)
+        else:
+            data = self._sync(self.pipeline_step(state.pipeline_state, action))
         reward, metrics = self._reward(data, state.info)
         return self.make_state(data, self._obs(data, state.info), reward, 0.0, metrics, state.info)
 

@@ -28,12 +28,14 @@ with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
     from brax.envs.base import State
     from mujoco import mjx
 
+from . import contacts  # noqa: E402  (C MuJoCo's plane-capsule contact frame)
+
 __all__ = ["State", "Physics", "TaskConfig", "MjxEnv", "gymnasium_asset", "resolve_impl", "tree_where", "IMPLS"]
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
 #: Physics implementations (``env.physics.impl``); "auto" resolves to one of the others (``resolve_impl``).
-IMPLS = ("auto", "jax", "warp")
+IMPLS = ("auto", "jax", "warp", "c")
 #: MuJoCo Warp's overflow bits that mean a buffer was too small and something was dropped (its
 #: ``OverflowType``: NEFC, NJMAX_NNZ, BROADPHASE, NARROWPHASE, CCD, NVMAX). ITERATIONS/LS_ITERATIONS
 #: (the solver stopped at its iteration limit) are the normal case under fixed iteration counts.
@@ -55,7 +57,8 @@ class Physics:
     # Disable Euler damping (implicit joint damping); MJX runs faster without it. False is faithful.
     disable_eulerdamp: bool = False
     # Physics implementation: jax (MJX's JAX pipeline), warp (MuJoCo Warp through MJX; GPU, needs
-    # warp-lang), auto (warp on a GPU where warp-lang imports, else jax). docs/envs.md compares them.
+    # warp-lang), c (C MuJoCo, float64, through a host callback; CPU backend only, not differentiable),
+    # auto (warp on a GPU where warp-lang imports, else jax). docs/envs.md compares them.
     impl: str = "auto"
     # warp: contact slots shared by ALL worlds (envs) of one physics call; 0 = sized from the model
     # (an upper bound on one world's contacts) times the program's largest batch.
@@ -63,6 +66,9 @@ class Physics:
     # warp: constraint rows per world; 0 = sized from the model (limits, equalities, friction loss and
     # the contact upper bound). An overflow of either stops the run and names the field to raise.
     njmax: int = 0
+    # C MuJoCo's plane-capsule contact frame (MJX swaps in a world axis for steep capsules, which turns
+    # pyramidal friction cones; envs/contacts.py). jax and warp; True is faithful, False is MJX's own.
+    faithful_contacts: bool = True
 
     def validate(self) -> None:
         """Raise ValueError naming the bad field and the valid choices."""
@@ -78,6 +84,8 @@ class Physics:
         for name in ("naconmax", "njmax"):
             if getattr(self, name) < 0:
                 raise ValueError(f"physics.{name}={getattr(self, name)} must be >= 0 (0 = sized from the model)")
+        if not isinstance(self.faithful_contacts, bool):
+            raise ValueError(f"physics.faithful_contacts={self.faithful_contacts!r}; valid: true, false")
 
 
 def warp_available() -> bool:
@@ -98,6 +106,11 @@ def resolve_impl(requested: str, backend: str | None = None) -> str:
         raise ValueError(f"physics.impl={requested!r}; valid: {', '.join(IMPLS)}")
     if requested == "auto":
         return "warp" if backend == "gpu" and warp_available() else "jax"
+    if requested == "c" and backend != "cpu":
+        raise ValueError(
+            f"env.physics.impl=c steps C MuJoCo on the host CPU through a callback and runs only on the "
+            f"CPU backend (this one is {backend!r}); use env.physics.impl=jax or warp here, or JAX_PLATFORMS=cpu"
+        )
     if requested == "warp" and not warp_available():
         raise ValueError(
             "env.physics.impl=warp needs warp-lang (the version mujoco-mjx asks for): "
@@ -140,8 +153,11 @@ def _max_contacts(m: mujoco.MjModel) -> tuple[int, int]:
     }
     body_parent = m.body_parentid
     weld = m.body_weldid
-    exclude = {(int(a), int(b)) for a, b in (m.exclude_signature[i] >> 16, m.exclude_signature[i] & 0xFFFF)
-               for i in range(m.nexclude)} if m.nexclude else set()
+    # <exclude> pairs of bodies: MuJoCo packs each as (body1 << 16) + body2.
+    exclude = set()
+    for sig in np.asarray(m.exclude_signature, np.int64).reshape(-1):
+        b1, b2 = int(sig >> 16), int(sig & 0xFFFF)
+        exclude.add((min(b1, b2), max(b1, b2)))
     filterparent = not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
     total = world = 0
     for i in range(m.ngeom):
@@ -155,7 +171,8 @@ def _max_contacts(m: mujoco.MjModel) -> tuple[int, int]:
                 weld[body_parent[bi]] == bj or weld[body_parent[bj]] == bi
             ):
                 continue
-            if (min(bi, bj), max(bi, bj)) in exclude:
+            body_i, body_j = int(m.geom_bodyid[i]), int(m.geom_bodyid[j])
+            if (min(body_i, body_j), max(body_i, body_j)) in exclude:
                 continue
             n = most.get(frozenset([int(m.geom_type[i]), int(m.geom_type[j])]), 4)
             total += n
@@ -329,8 +346,19 @@ class MjxEnv(BraxEnv):
     def _put_model(self, mj_model: mujoco.MjModel) -> mjx.Model:
         """``mj_model`` on this process's device, for ``self.impl``."""
         device = jax.local_devices()[0]
-        if self.impl == "jax":
-            return mjx.put_model(mj_model, impl="jax", device=device)
+        if self.impl in ("jax", "c"):
+            model = mjx.put_model(mj_model, impl="jax", device=device)
+            if self.impl == "jax":  # C MuJoCo's plane-capsule contact frame, if asked (envs/contacts.py)
+                model = contacts.for_jax_model(model, self.physics.faithful_contacts)
+            if self.impl == "c":  # C MuJoCo on the host; the JAX model gives the Data layout (envs/cphysics.py)
+                from .cphysics import CPhysics
+
+                self.cphysics = CPhysics(
+                    mj_model, model, rne_post=getattr(self, "uses_cfrc_ext", False),
+                    extra_fields=getattr(self, "c_extra_fields", ()),
+                )
+            return model
+        contacts.for_warp(self.physics.faithful_contacts)  # process-global on warp (envs/contacts.py)
         try:
             with contextlib.redirect_stdout(io.StringIO()):
                 model = mjx.put_model(mj_model, impl="warp", device=device)
@@ -343,6 +371,12 @@ class MjxEnv(BraxEnv):
             # MJWarp computes cfrc_ext inside its step when asked (mjx.rne_postconstraint is JAX-only).
             model = model.replace(opt=model.opt.replace(_impl=model.opt._impl.replace(run_rne_postconstraint=True)))
         return model
+
+    @functools.cached_property
+    def jax_model(self) -> mjx.Model:
+        """The model on MJX's JAX pipeline whatever ``impl`` is: for the few task computations that
+        only it offers (e.g. a reset's collision check of candidate poses on jax Data)."""
+        return mjx.put_model(self.mj_model, impl="jax") if self.impl == "warp" else self.mjx_model
 
     def set_worlds(self, worlds: int) -> None:
         """Size warp's shared contact buffer for programs that step up to ``worlds`` envs in one call.
@@ -366,6 +400,8 @@ class MjxEnv(BraxEnv):
         """A fresh ``mjx.Data`` of this env's implementation (warp: sized by ``warp_sizes``)."""
         if self.impl == "jax":
             return mjx.make_data(self.mjx_model, impl="jax")
+        if self.impl == "c":
+            return self.cphysics.make_data()
         naconmax, njmax = self.warp_sizes
         with contextlib.redirect_stdout(io.StringIO()):
             return mjx.make_data(self.mj_model, impl="warp", naconmax=naconmax, njmax=njmax)
@@ -392,11 +428,15 @@ class MjxEnv(BraxEnv):
         """mjx.Data at (qpos, qvel) after ``mjx.forward`` (positions, contacts, sensors computed)."""
         data = self.make_data()
         data = data.replace(qpos=qpos, qvel=qvel, ctrl=jnp.zeros(self.mj_model.nu))
+        if self.impl == "c":
+            return self.cphysics.forward(data)
         return mjx.forward(self.mjx_model, data)
 
     def pipeline_step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
         """``frame_skip`` physics steps with ``ctrl`` held (gymnasium's ``do_simulation``)."""
         data = data.replace(ctrl=ctrl)
+        if self.impl == "c":  # one host callback for the whole batch and all frame_skip steps
+            return self.cphysics.step(data, self.config.frame_skip)
 
         def body(d, _):
             return mjx.step(self.mjx_model, d), None

@@ -68,6 +68,8 @@ class Cheetah(DmcTask):
         data = super().initial_data(init)
         if self.config.settle_steps == 0:
             return data
+        if self.impl == "c":  # the same first step, taken by C MuJoCo itself (exact, float64)
+            return self.cphysics.stale_step2(data)
         dt = self.mj_model.opt.timestep
         return data.replace(
             qpos=data.qpos + dt * self._first_qvel,

@@ -87,8 +87,9 @@ class Humanoid(DmcTask):
         A contact exists where a candidate pair's distance is below its margin (MJX's
         ``includemargin`` = margin - gap; gap is 0 in every geom of this model).
         """
-        data = mjx.make_data(self.mjx_model, impl="jax").replace(qpos=qpos)
-        data = mjx.collision(self.mjx_model, mjx.kinematics(self.mjx_model, data))
+        model = self.jax_model  # a collision check of candidate poses, on jax Data whatever the impl
+        data = mjx.make_data(model, impl="jax").replace(qpos=qpos)
+        data = mjx.collision(model, mjx.kinematics(model, data))
         contact = data._impl.contact  # JAX-backend field
         return jnp.any(contact.dist < contact.includemargin)
 

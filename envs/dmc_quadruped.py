@@ -114,7 +114,8 @@ class Quadruped(DmcTask):
             .at[self._root + 3 : self._root + 7]
             .set(quat)
         )
-        data = mjx.kinematics(self.mjx_model, mjx.make_data(self.mjx_model, impl="jax").replace(qpos=qpos))
+        model = self.jax_model  # kinematics of a candidate pose, on jax Data whatever the impl
+        data = mjx.kinematics(model, mjx.make_data(model, impl="jax").replace(qpos=qpos))
         lowest = jnp.stack(
             [
                 lowest_point(

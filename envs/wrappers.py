@@ -56,6 +56,13 @@ class TrainingEnv:
         self.episode_length = int(episode_length)
         #: Stages of the task's reset spread over the previous episode (0: plain auto-reset).
         self.reset_stages = int(getattr(env, "reset_stages", 0) or 0) if staged_reset else 0
+        if self.reset_stages and getattr(env, "impl", "jax") == "warp":
+            # Finishing a start early is a while loop per env; under vmap its batched predicate would
+            # batch warp's shared contact buffers (see train.make_evaluate).
+            raise ValueError(
+                f"{type(env).__name__}: its staged reset ({self.reset_stages} settling steps spread over "
+                "the previous episode) is not supported on env.physics.impl=warp yet; use env.physics.impl=jax"
+            )
 
     def __getattr__(self, name):
         return getattr(self.env, name)

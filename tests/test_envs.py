@@ -39,10 +39,11 @@ GYM_IDS = {
     "humanoid": "Humanoid-v5",
 }
 
-#: Physics used for parity where the model's own differs between MJX and C (see docs/envs.md): ant's
-#: pyramidal friction cones are oriented differently by MJX's plane-capsule collider; elliptic cones
-#: are orientation-free, so ant's parity runs with elliptic cones on both sides.
-PARITY_PHYSICS = {"ant": {"cone": "elliptic"}}
+#: Physics used for parity where the model's own differs between MJX and C (see docs/envs.md). Empty:
+#: every task runs its registered physics. (Until issue 31 ant ran elliptic cones here, because MJX's
+#: plane-capsule collider turned its pyramidal friction cones; ``env.physics.faithful_contacts``, on
+#: by default, now gives C MuJoCo's contact frame: envs/contacts.py.)
+PARITY_PHYSICS: dict[str, dict] = {}
 
 #: float32 parity tolerances: |mjx - c| <= atol + rtol * |c| per element (obs), |mjx - c| <= reward_atol
 #: for the reward and every scalar of gymnasium's info. ~10x-30x above the measured maxima
@@ -62,6 +63,11 @@ F64_TOL = {
     "ant": dict(atol=3e-2, rtol=1e-2, reward_atol=2e-3),
     "humanoid": dict(atol=5e-3, rtol=5e-3, reward_atol=3e-3),
 }
+#: Env steps of the parity run allowed outside the obs/reward tolerance (``terminated`` must always
+#: agree). ant: MJX 3.17's RK4 differs from C's where a contact crosses its margin inside a step (the
+#: same state gives the same error in float64 and with either plane-capsule collider; docs/envs.md,
+#: "What differs from gymnasium", 9.); with MJX's own collider 13 of ant's 40 steps fail.
+OUTLIERS = {"ant": 2}
 PARITY_STEPS = 40
 #: The envs this module compiles: the gym-style tasks and point (the DeepMind Control tasks are
 #: compiled and checked in tests/test_dmc.py).
@@ -164,7 +170,8 @@ def run_parity(env, name: str, num_steps: int, seed: int = 0) -> dict:
     obs_err = [np.abs(np.asarray(state.obs, np.float64) - c._get_obs())]
     obs_ref = [np.abs(c._get_obs())]
     rng = np.random.default_rng(seed)
-    reward_err, state_err, info_err, num_terminated, num_mismatch = 0.0, 0.0, {}, 0, 0
+    reward_err, state_err, info_err, num_terminated, num_mismatch = [0.0], 0.0, {}, 0, 0
+    info_step_err = [0.0]  # per step, the worst info scalar
     for _ in range(num_steps):
         action = rng.uniform(c.action_space.low, c.action_space.high).astype(np.float32)
         sync_c_to_mjx(c, state.pipeline_state)
@@ -172,19 +179,24 @@ def run_parity(env, name: str, num_steps: int, seed: int = 0) -> dict:
         state = env.step(state, jnp.asarray(action))
         obs_err.append(np.abs(np.asarray(state.obs, np.float64) - obs_c))
         obs_ref.append(np.abs(obs_c))
-        reward_err = max(reward_err, abs(float(state.reward) - float(reward_c)))
+        reward_err.append(abs(float(state.reward) - float(reward_c)))
         for field in ("qpos", "qvel"):  # the physics alone (obs is float32 by contract, even in x64)
             err = np.abs(np.asarray(getattr(state.pipeline_state, field)) - getattr(c.data, field)).max()
             state_err = max(state_err, float(err))
+        info_step_err.append(0.0)
         for key, value in info_c.items():
             if np.ndim(value) == 0:  # scalars; humanoid's tendon arrays are not ours to log
-                info_err[key] = max(info_err.get(key, 0.0), abs(float(state.metrics[key]) - float(value)))
+                err = abs(float(state.metrics[key]) - float(value))
+                info_err[key] = max(info_err.get(key, 0.0), err)
+                info_step_err[-1] = max(info_step_err[-1], err)
         num_terminated += bool(terminated_c)
         num_mismatch += bool(terminated_c) != bool(state.done)
     return dict(
         obs_err=np.stack(obs_err),
         obs_ref=np.stack(obs_ref),
-        reward=reward_err,
+        reward_err=np.asarray(reward_err),  # per step, 0 for the reset
+        info_step_err=np.asarray(info_step_err),  # per step, 0 for the reset
+        reward=max(reward_err),
         state=state_err,
         info=info_err,
         num_terminated=num_terminated,
@@ -192,8 +204,16 @@ def run_parity(env, name: str, num_steps: int, seed: int = 0) -> dict:
     )
 
 
-def check_parity(result: dict, atol: float, rtol: float, reward_atol: float) -> None:
+def check_parity(result: dict, atol: float, rtol: float, reward_atol: float, outliers: int = 0) -> None:
+    """Every step within the tolerances (obs, reward, info), but at most ``outliers`` env steps;
+    ``terminated`` agrees on every step."""
     excess = result["obs_err"] / (atol + rtol * result["obs_ref"])
+    bad = (excess.max(axis=1) > 1.0) | (np.asarray(result.get("reward_err", [0.0])) > reward_atol)
+    bad |= np.asarray(result.get("info_step_err", [0.0])) > max(reward_atol, atol)
+    if outliers:
+        assert bad.sum() <= outliers, f"steps {bad.nonzero()[0]} outside the tolerance ({outliers} allowed)"
+        assert result["num_mismatch"] == 0, result
+        return
     step, elem = np.unravel_index(np.argmax(excess), excess.shape)
     assert excess.max() <= 1.0, f"obs[{elem}] at step {step}: err {result['obs_err'][step, elem]:.3g}"
     assert result["reward"] <= reward_atol, result["reward"]
@@ -309,14 +329,14 @@ def test_reset_noise_distribution_matches_gymnasium(name):
 def test_parity_with_gymnasium_float32(compiled, name):
     env = compiled(name, PARITY_PHYSICS.get(name))
     result = run_parity(env, name, PARITY_STEPS)
-    check_parity(result, **F32_TOL[name])
+    check_parity(result, **F32_TOL[name], outliers=OUTLIERS.get(name, 0))
     if name in ("hopper", "humanoid"):  # random actions topple these within 40 steps: both flags seen
         assert 0 < result["num_terminated"] < PARITY_STEPS
 
 
 def test_ant_cfrc_ext_is_computed_and_clipped(compiled):
     """Ant dropped onto the floor: its observation carries the clipped contact forces, as gymnasium's."""
-    env = compiled("ant", PARITY_PHYSICS["ant"])
+    env = compiled("ant", PARITY_PHYSICS.get("ant"))
     state = env.reset(jax.random.PRNGKey(0))
     np.testing.assert_array_equal(state.obs[27:], 0.0)  # gymnasium's mj_forward leaves cfrc_ext at 0
     max_force, contact_cost = [], []
@@ -327,6 +347,54 @@ def test_ant_cfrc_ext_is_computed_and_clipped(compiled):
     assert max(max_force) == pytest.approx(1.0), max_force  # forces of ~10 N clipped to [-1, 1]
     assert all(f <= 1.0 for f in max_force)
     assert all((f > 0) == (c > 0) for f, c in zip(max_force, contact_cost)), (max_force, contact_cost)
+
+
+def steep_ant_pose(m):
+    """C data of an ant pose with two feet on the floor, one capsule steeper than 60 degrees (its axis'
+    projection on the floor < 0.5, where MJX's own collider swaps the tangent) and one shallower."""
+    import mujoco
+
+    d = mujoco.MjData(m)
+    d.qpos[7:] = np.random.default_rng(0).uniform(m.jnt_range[1:, 0], m.jnt_range[1:, 1])
+    d.qpos[2] = 0.58
+    mujoco.mj_forward(m, d)
+    steep = []
+    for con in d.contact[: d.ncon]:
+        cap = max(con.geom, key=lambda g: m.geom_type[g])
+        steep.append(np.linalg.norm(d.geom_xmat[cap].reshape(3, 3)[:2, 2]) < 0.5)
+    assert d.ncon == 2 and sorted(steep) == [False, True], steep
+    return d, steep
+
+
+def test_faithful_contacts_switch():
+    """``env.physics.faithful_contacts`` (default on) gives C MuJoCo's plane-capsule contact frame; an env
+    with it off, in the same process, still gets MJX's own (a world axis for a capsule steeper than 60
+    degrees). One ant pose with a steep and a shallow foot on the floor, MJX's collision run eagerly on
+    C's kinematics (no compile). envs/contacts.py says why it matters (pyramidal cones)."""
+    from mjxrl.envs import contacts
+    from mujoco import mjx
+
+    on, off = envs.make("ant"), envs.make("ant", physics={"faithful_contacts": False})
+    assert contacts.is_marked(on.mjx_model) and not contacts.is_marked(off.mjx_model)
+    m = on.mj_model
+    d, steep = steep_ant_pose(m)
+    frames = {}
+    for name, env in (("on", on), ("off", off)):
+        c = mjx.collision(env.mjx_model, mjx.put_data(m, d, impl="jax"))._impl.contact
+        frames[name] = []
+        for con in d.contact[: d.ncon]:
+            (k,) = [k for k in range(len(c.dist)) if sorted(np.asarray(c.geom[k])) == sorted(con.geom)
+                    and np.allclose(c.pos[k], con.pos, atol=1e-5)]
+            frames[name].append(np.asarray(c.frame[k]))
+    for con, is_steep, f_on, f_off in zip(d.contact[: d.ncon], steep, frames["on"], frames["off"]):
+        np.testing.assert_allclose(f_on, con.frame.reshape(3, 3), atol=1e-5)  # C's frame
+        if is_steep:  # MJX's rule: (0, 1, 0) for a floor normal (0, 0, 1)
+            np.testing.assert_allclose(f_off[1], [0.0, 1.0, 0.0], atol=1e-6)
+            assert np.abs(f_off - con.frame.reshape(3, 3)).max() > 0.1
+        else:
+            np.testing.assert_allclose(f_off, f_on, atol=1e-6)
+    with pytest.raises(ValueError, match="faithful_contacts"):
+        envs.Physics(faithful_contacts="yes").validate()
 
 
 def test_termination_vs_truncation(compiled):
@@ -377,7 +445,7 @@ def test_parity_with_gymnasium_float64():
     for name, result in results.items():
         for key in ("obs_err", "obs_ref"):
             result[key] = np.asarray(result[key])
-        check_parity(result, **F64_TOL[name])
+        check_parity(result, **F64_TOL[name], outliers=OUTLIERS.get(name, 0))
 
 
 def _x64_subprocess(names: list[str]) -> dict:
@@ -393,7 +461,8 @@ def _x64_subprocess(names: list[str]) -> dict:
 
 
 def _report(names: list[str], as_json: bool, physics_override: dict | None = None) -> None:
-    """Print parity results (``python tests/test_envs.py [--x64] [--json] [--pyramidal] names``)."""
+    """Print parity results (``python tests/test_envs.py [--x64] [--json] [--pyramidal] [--mjx-contacts]
+    names``)."""
     results = {}
     for name in names:
         physics = physics_override if physics_override is not None else PARITY_PHYSICS.get(name)
@@ -403,6 +472,11 @@ def _report(names: list[str], as_json: bool, physics_override: dict | None = Non
             result = {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in result.items()}
         else:
             err, ref = result.pop("obs_err"), result.pop("obs_ref")
+            tol = (F64_TOL if jax.config.jax_enable_x64 else F32_TOL)[name]
+            bad = (err / (tol["atol"] + tol["rtol"] * ref)).max(axis=1) > 1
+            bad |= result.pop("reward_err") > tol["reward_atol"]
+            result["steps_outside_tol"] = int(bad.sum())
+            result.pop("info_step_err")
             result.update(obs_max_abs=float(err.max()), obs_max_rel=float((err / (1.0 + ref)).max()))
         results[name] = result
         if not as_json:
@@ -416,4 +490,6 @@ if __name__ == "__main__":
     if "--x64" in args:
         jax.config.update("jax_enable_x64", True)
     override = {"cone": "pyramidal"} if "--pyramidal" in args else None
+    if "--mjx-contacts" in args:  # MJX's own plane-capsule collider (env.physics.faithful_contacts=false)
+        override = {**(override or {}), "faithful_contacts": False}
     _report([a for a in args if not a.startswith("--")] or list(GYM_IDS), "--json" in args, override)
