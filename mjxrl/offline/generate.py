@@ -521,6 +521,12 @@ class TrainingOracle:
     def __init__(self, cfg: Config, horizon: int, gamma: float = ORACLE_GAMMA):
         check_training_oracle(cfg, horizon, gamma)
         c = train.build(cfg)
+        if c.env.impl == "warp":  # its snapshot rings copy whole env states, shared warp buffers too
+            raise ConfigError(
+                "dataset generate --kind training keeps rings of env-state snapshots, which MuJoCo Warp's "
+                "Data (contact buffers shared by all worlds) does not support yet; "
+                "add --set env.physics.impl=jax"
+            )
         self.cfg, self.horizon, self.gamma = cfg, int(horizon), float(gamma)
         self.time_limit = c.train_env.episode_length
         self.chunk_steps = train.steps_per_chunk(cfg)
