@@ -73,8 +73,10 @@ class GymTask(MjxEnv):
     """A gymnasium v5 MuJoCo task on MJX: subclasses supply ``_obs`` and ``_rewards``.
 
     ``step`` mirrors gymnasium's: ``frame_skip`` physics steps with the action as ``ctrl``, then (where
-    the task reads ``cfrc_ext``) MJX's ``rne_postconstraint``, as gymnasium calls
-    ``mj_rnePostConstraint`` after every ``mj_step``. ``reset`` mirrors ``reset_model``; like
+    the task reads ``cfrc_ext``) MJX's ``rne_postconstraint``, as gymnasium's
+    ``MujocoEnv._step_mujoco_simulation`` calls ``mj_rnePostConstraint`` once per env step, after
+    ``mj_step(..., nstep=frame_skip)`` (for every task; only those reading ``cfrc_ext`` can tell).
+    ``reset`` mirrors ``reset_model``; like
     gymnasium's ``mj_forward`` it does not compute ``cfrc_ext``, which is therefore zero at reset.
     """
 

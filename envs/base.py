@@ -218,9 +218,9 @@ def warp_sizes(m: mujoco.MjModel, physics: Physics, worlds: int) -> tuple[int, i
     return naconmax, int(-(-rows // 8) * 8)
 
 
-#: Named physics presets. "faithful" keeps the model. "fast": a quarter of the gym models' solver
-#: iterations (100 -> 25, line search 50 -> 12), Euler damping kept (dropping it cost halfcheetah 13%
-#: of |qvel| per step for ~1% speed on CPU; docs/envs.md). "brax": brax's own MJX speed
+#: Named physics presets. "faithful" keeps the model. "fast": fewer of the gym models' solver
+#: iterations (100 -> 25; line search 50 -> 6, 12 until 2026-12-18), Euler damping kept (dropping it
+#: cost halfcheetah 13% of |qvel| per step for ~1% speed on CPU; docs/envs.md). "brax": brax's own MJX speed
 #: setting for ant/humanoid (Newton, 1 iteration, 4 line-search iterations, no Euler damping), the
 #: "1/4" rows of shared/MEASURED.md (~10x faster than faithful on the GPU); it can diverge where the
 #: others do not (the NaN guard resets such envs). Fidelity and speed of each: docs/envs.md.

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 import zipfile
 import zlib
 from typing import Any
@@ -56,7 +55,9 @@ def save(run_dir: str, state: Any, cfg: Config, chunk: int, env_steps: int, keep
     if not is_main():
         return final
     os.makedirs(root, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=".tmp-", dir=root)
+    from .logging import make_temp_dir
+
+    tmp = make_temp_dir(root, ".tmp-")  # the checkpoint's folder: its mode honours the umask
     np.savez(os.path.join(tmp, "state.npz"), *[np.asarray(x) for x in leaves])
     meta = {
         "format": FORMAT,

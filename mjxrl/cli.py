@@ -55,8 +55,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="mjxrl",
         description="Vectorised off-policy deep RL on MJX: env steps, replay and updates in one jitted loop.",
     )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"mjxrl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.add_parser("list", help="list envs and algos")
+    sub.add_parser("list", help="list envs, algos and offline learners, one line each")
 
     fmt = argparse.RawDescriptionHelpFormatter
     train = sub.add_parser(
@@ -309,12 +312,32 @@ def _process_options(cfg) -> None:
     apply_xla_command_buffers(cfg.train.xla_command_buffers)
 
 
-def cmd_list() -> int:
-    from .algos import list_algos
-    from .envs import list_envs
+def _first_line(doc: str | None) -> str:
+    lines = (doc or "").strip().splitlines()
+    return lines[0].strip() if lines else ""
 
-    print("envs: " + ", ".join(list_envs()))
-    print("algos: " + ", ".join(list_algos()))
+
+def cmd_list() -> int:
+    """Every env, online algo and offline learner, one line each: the env class's docstring, the
+    algo preset's header comment (configs/algo/<name>.toml), the offline config class's docstring."""
+    from .algos import list_algos
+    from .config import preset_summary
+    from .envs import env_class, list_envs
+    from .offline.registry import get, list_offline_algos
+
+    sections = [
+        ("envs (train --env)", [(n, _first_line(env_class(n).__doc__)) for n in list_envs()]),
+        ("algos (train --algo)", [(n, preset_summary("algo", n)) for n in list_algos()]),
+        (
+            "offline learners (offline --algo)",
+            [(n, _first_line(get(n).config_cls.__doc__)) for n in list_offline_algos()],
+        ),
+    ]
+    width = max(len(n) for _, rows in sections for n, _ in rows)
+    for i, (title, rows) in enumerate(sections):
+        print(("\n" if i else "") + f"{title}:")
+        for name, text in rows:
+            print(f"  {name:<{width}}  {text}".rstrip())
     return 0
 
 
@@ -722,6 +745,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         )
         print(out)
         return 128 + stopper.signum
+    if is_main():
+        print(progress.summary(out), file=sys.stderr)
     print(out)
     return 0
 

@@ -8,9 +8,11 @@ Every field carries its help text in ``metadata["help"]``; ``describe()`` render
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import importlib.resources
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from typing import Any, get_origin, get_type_hints
@@ -25,7 +27,9 @@ class ConfigError(ValueError):
 def _f(default: Any, help: str, choices: tuple | None = None, minimum: float | None = None, **kw: Any):
     """A config field with its help text and checks. ``minimum``/``maximum``: bounds; ``choices``;
     ``nonfinite``: the non-finite values that mean something in a float field (e.g. ``("inf",)`` =
-    no clip), named in its help; any other NaN/inf is refused. ``vmappable``: see vmappable_keys."""
+    no clip), named in its help; any other NaN/inf is refused. ``integral``: a float field that must
+    hold a whole number (a count kept as a float so that a sweep can vmap it). ``vmappable``: see
+    vmappable_keys."""
     meta = {"help": help, "choices": choices, "minimum": minimum, **kw}
     if isinstance(default, (dict, list, tuple)) and not isinstance(default, tuple):
         return field(default_factory=lambda: type(default)(default), metadata=meta)
@@ -152,9 +156,10 @@ class AlgoConfig:
     )
     keep_k: float = _f(
         16.0,
-        "AQE: K, the number of lowest of the N*h estimates averaged (Table 4.10)",
+        "AQE: K, the number of lowest of the N*h estimates averaged (Table 4.10); a whole number",
         minimum=1.0,
         vmappable=True,
+        integral=True,  # a float only so that a sweep can vmap it; 2.5 would silently act as 3
     )
     redq_m: int = _f(2, "REDQ: M, the random subset size per update", minimum=1, vmappable=True)
     tqc_drop: int = _f(
@@ -200,6 +205,13 @@ class AlgoConfig:
     )
     target_policy: bool = _f(False, "use a Polyak-averaged target actor in the critic target (DDPG/TD3)")
     normalize_output: bool = _f(False, "SOP output normalisation: mu <- mu / G when G = mean|mu| > 1")
+    normalize_beta: float = _f(
+        1.0,
+        "SOP normalisation cap beta: mu <- mu / max(G / beta, 1), G = mean|mu| (1 = the thesis, "
+        "section 3.3.1; 1.2 with explore_sigma = target_sigma = 0.3 = the authors' 2019 code, "
+        "docs/algorithms/sop.md)",
+        minimum=1e-6,
+    )
     inverting_gradients: bool = _f(False, "SOP_IG: bound the actor by inverting gradients (eq. 3.2)")
     actor_loss_noise: bool = _f(
         False, "actor loss on the noisy action M tanh(mu + eps) instead of M tanh(mu) (SAC without entropy)"
@@ -341,7 +353,10 @@ def _build(cls: type, raw: dict[str, Any], prefix: str) -> Any:
     unknown = sorted(set(raw) - set(fields))
     if unknown:
         names = ", ".join(f"{prefix}{u}" for u in unknown)
-        guesses = [f"{sec}.{u}" for u in unknown for sec in _sections_with(u) if f"{sec}." != prefix]
+        guesses = []
+        for u in unknown:  # misplaced (a field of another section), else the closest spelling here
+            moved = [f"{sec}.{u}" for sec in _sections_with(u) if f"{sec}." != prefix]
+            guesses += moved or [f"{prefix}{c}" for c in difflib.get_close_matches(u, list(fields), n=1)]
         hint = f" (did you mean {', '.join(guesses)}?)" if guesses else ""
         raise ConfigError(
             f"unknown config key(s) {names}{hint}; valid in {prefix or 'top level'}: {', '.join(fields)}"
@@ -369,6 +384,11 @@ def _build(cls: type, raw: dict[str, Any], prefix: str) -> Any:
                 raise ConfigError(f"{where}={value} is not a finite number{means}")
             kwargs[name] = value
             continue
+        if meta.get("integral") and not float(value).is_integer():
+            raise ConfigError(
+                f"{where}={value:g} must be a whole number (e.g. {math.floor(value):g} or "
+                f"{math.ceil(value):g})"
+            )
         if meta.get("minimum") is not None and isinstance(value, (int, float)):
             if value < meta["minimum"]:
                 raise ConfigError(f"{where}={value} must be >= {meta['minimum']}")
@@ -419,6 +439,22 @@ def _preset(kind: str, name: str) -> dict[str, Any]:
     raw = tomllib.loads(res.read_text())
     parent = raw.pop("extends", None)
     return merge(_preset(kind, parent), raw) if parent else raw
+
+
+def preset_summary(kind: str, name: str) -> str:
+    """The first sentence of ``configs/<kind>/<name>.toml``'s header comment, up to its first ": "
+    (what the preset is, without its settings): ``mjxrl list``'s one line per algo. "" if none."""
+    res = importlib.resources.files("mjxrl.configs").joinpath(kind, f"{name}.toml")
+    if not res.is_file():
+        return ""
+    words = []
+    for line in res.read_text().splitlines():
+        if not line.startswith("#"):
+            break
+        words.append(line.lstrip("#").strip())
+    text = " ".join(w for w in words if w)
+    text = re.split(r"(?<!\bal)\. |: |, which ", text, maxsplit=1)[0]  # (not at "et al. 2018")
+    return text.rstrip(".")
 
 
 def preset_exists(kind: str, name: str) -> bool:

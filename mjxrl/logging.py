@@ -109,6 +109,22 @@ def check_out_dir(path: str, overwrite: bool = False) -> str:
     return path
 
 
+def make_temp_dir(parent: str, prefix: str) -> str:
+    """A new, uniquely named directory in ``parent`` whose mode honours the umask (0777 & ~umask), as
+    ``os.makedirs`` would make it; ``tempfile.mkdtemp`` forces 0700, which the checkpoint or dataset
+    renamed from it would keep. (The compile cache is 0700 on purpose: it is not made here.)"""
+    import secrets
+
+    for _ in range(100):
+        path = os.path.join(parent, prefix + secrets.token_hex(4))
+        try:
+            os.mkdir(path)  # mode 0o777, less the umask
+            return path
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name {prefix}* in {parent}")
+
+
 def prepare_out_dir(path: str, overwrite: bool = False) -> str:
     """Create ``path`` for a new run. One that holds results is refused, or with ``overwrite`` cleared
     of the previous run's outputs (``RUN_FILES``, ``RUN_DIRS``; other files stay): they are MOVED to
@@ -339,6 +355,8 @@ class Progress:
         self.quiet = quiet
         self.start = time.time()
         self.last_eval = ""
+        self.last_means: np.ndarray | None = None  # the last evaluation's return_mean per seed
+        self.env_steps = self.start_steps  # per seed, as of the last chunk
         self._newline_next = False
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
 
@@ -346,10 +364,12 @@ class Progress:
         if not rows:
             return
         means = np.array([r["return_mean"] for r in rows])
+        self.last_means = means
         self.last_eval = f"eval return {means.mean():.1f} ± {means.std():.1f} (over seeds)"
         self._newline_next = True
 
     def chunk(self, env_steps: int, steps_per_second: float) -> None:
+        self.env_steps = int(env_steps)
         self._line(env_steps, steps_per_second, force_newline=self._newline_next)
         self._newline_next = False
 
@@ -374,6 +394,25 @@ class Progress:
         if self.tty and not self.quiet:
             self.stream.write("\n")
 
+    def summary(self, out: str) -> str:
+        """The one line ``mjxrl train`` ends with: final return (mean ± std over seeds of the last
+        evaluation), this session's wall time and env-steps/s (all seeds, compile included), the run
+        directory and the command that plots it."""
+        import shlex
+
+        elapsed = time.time() - self.start
+        steps = (self.env_steps - self.start_steps) * self.num_seeds
+        rate = steps / elapsed if elapsed > 0 else 0.0
+        if self.last_means is not None:
+            ret = f"final eval return {self.last_means.mean():.1f} ± {self.last_means.std():.1f}"
+        else:
+            ret = "no evaluation"
+        return (
+            f"mjxrl: done: {ret} (over {self.num_seeds} seed(s)) at {self.env_steps:,} env steps per "
+            f"seed | wall {_hms(elapsed)} | {rate:,.0f} env-steps/s (all seeds, compile included) | "
+            f"{out} | look at it: mjxrl plot {shlex.quote(out)}"
+        )
+
 
 def _hms(seconds: float) -> str:
     if not math.isfinite(seconds):
@@ -385,7 +424,14 @@ def _hms(seconds: float) -> str:
 #: Keys of the run metadata whose change between sessions of one run is worth a warning (results of a
 #: resumed run are exact only on the same backend, versions and device).
 _COMPARED = (
-    "jax", "jaxlib", "mujoco", "mujoco_mjx", "mjxrl", "backend", "device", "device_count",
+    "jax",
+    "jaxlib",
+    "mujoco",
+    "mujoco_mjx",
+    "mjxrl",
+    "backend",
+    "device",
+    "device_count",
     "faithful_contacts",  # a run from before issue 31 resumes with C's plane-capsule frame (envs/contacts.py)
 )
 

@@ -143,12 +143,17 @@ def reduce_q(q: jax.Array, how: str) -> jax.Array:
     raise ValueError(f"unknown critic reduction {how!r}; valid: first, min, mean")
 
 
-def normalize_output(mu: jax.Array) -> jax.Array:
+def normalize_output(mu: jax.Array, beta: float = 1.0) -> jax.Array:
     """SOP output normalisation (section 3.3.1): G = mean_k |mu_k|; mu <- mu / G if G > 1.
 
-    mu: [..., K]. The mean is over the action dimensions only.
+    mu: [..., K]. The mean is over the action dimensions only. ``beta`` caps the mean magnitude at
+    beta instead of 1: mu <- mu / max(G / beta, 1), the authors' 2019 code (SOP_core_auto.py:
+    ``Gs = mean|mu| / beta``, ``mod1``: ``mu / where(Gs >= 1, Gs, 1)``). beta = 1 is the thesis, and
+    exactly the same numbers (G / 1.0 == G).
     """
     g = jnp.mean(jnp.abs(mu), axis=-1, keepdims=True)
+    if beta != 1.0:
+        g = g / beta
     return mu / jnp.maximum(g, 1.0)
 
 

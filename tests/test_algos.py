@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxrl import algos, config
+from mjxrl import algos, config, losses
 from mjxrl.algos import ActionSpace
 from mjxrl.algos.dpg import inverting_identity
 from mjxrl.networks import Actor, CriticEnsemble
@@ -581,3 +581,26 @@ def test_critic_action_layer_feeds_the_action_to_the_second_layer():
         CriticEnsemble((8, 6), num_critics=2, action_layer=2).init(jax.random.PRNGKey(1), s, a)
     with pytest.raises(config.ConfigError, match="valid: 0..1"):
         config.resolve("point", "ddpg", sets=["algo.hidden_sizes=[16,16]", "algo.critic_action_layer=2"])
+
+
+def test_sop_normalisation_cap_beta_is_the_authors_2019_variant():
+    """algo.normalize_beta: mu <- mu / max(G / beta, 1) (the authors' 2019 code, beta = 1.2); the
+    default 1 is the thesis' mu / max(G, 1), bit for bit."""
+    thesis = config.resolve("point", "sop", sets=SETS).algo
+    assert thesis.normalize_beta == 1.0
+    cfg = config.resolve("point", "sop", sets=[*SETS, "algo.normalize_beta=1.2"]).algo
+    _, _, ls, _ = _built("sop")
+    obs = jax.random.normal(jax.random.PRNGKey(4), (256, OBS))
+    actor = _scaled_actor("sop", ls, obs)
+    mu = np.asarray(_net_out("sop", actor, obs), np.float64)
+    g = np.mean(np.abs(mu), -1, keepdims=True)
+    c, m = np.asarray(ASYM.center, np.float64), np.asarray(ASYM.half, np.float64)
+    got = np.asarray(jax.jit(algos.make(cfg, ASYM).act)(ls._replace(actor=actor), obs))
+    np.testing.assert_allclose(got, c + m * np.tanh(mu / np.maximum(g / 1.2, 1.0)), rtol=1e-5, atol=1e-5)
+    old = np.asarray(jax.jit(algos.make(thesis, ASYM).act)(ls._replace(actor=actor), obs))
+    np.testing.assert_allclose(old, c + m * np.tanh(_normalize_np(mu)), rtol=1e-5, atol=1e-5)
+    assert np.all(np.abs(got - old).max(-1)[g[:, 0] > 1.05] > 1e-4)  # the cap changes those rows
+    x = jnp.array([[3.0, -0.5], [0.2, 0.1]])
+    np.testing.assert_array_equal(
+        losses.normalize_output(x, 1.0), x / jnp.maximum(jnp.mean(jnp.abs(x), -1, keepdims=True), 1.0)
+    )

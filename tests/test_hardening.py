@@ -468,3 +468,101 @@ def test_offline_explains_the_envelope_epochs(capsys):
         )
         == 0
     )
+
+
+def test_train_ends_with_a_one_line_summary(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", *TINY, "--steps", "500", "--seeds", "2", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert cap.out.strip() == str(out)  # stdout stays the run directory alone (scripts read it)
+    lines = [line for line in cap.err.splitlines() if line.startswith("mjxrl: done:")]
+    assert len(lines) == 1, cap.err
+    line = lines[0]
+    means = [float(r["return_mean"]) for r in _rows(out / "eval.csv")]
+    import numpy as np
+
+    assert f"final eval return {np.mean(means):.1f} ± {np.std(means):.1f} (over 2 seed(s))" in line
+    assert "at 500 env steps per seed" in line and "env-steps/s" in line and "wall 0:" in line
+    assert f"mjxrl plot {out}" in line
+
+
+def test_version_prints_the_version_and_exits_0(capsys):
+    from mjxrl import __version__
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"mjxrl {__version__}"
+
+
+def test_list_names_every_env_algo_and_offline_learner_with_one_line_each(capsys):
+    from mjxrl.envs import list_envs
+
+    from mjxrl.algos import list_algos
+    from mjxrl.offline.registry import list_offline_algos
+
+    assert main(["list"]) == 0
+    lines = {
+        ln.split()[0]: ln.split(None, 1)[1:] for ln in capsys.readouterr().out.splitlines() if ln[:2] == "  "
+    }
+    for name in [*list_envs(), *list_algos(), *list_offline_algos()]:
+        assert lines.get(name), f"{name}: no line with a description in `mjxrl list`"
+    assert lines["sop"] == ["Streamlined Off-Policy (thesis Algorithm 1, Table 3.1)"]  # configs/algo/sop.toml
+    assert lines["bail"][0].startswith("BAIL (Algorithm 5)")
+
+
+@pytest.mark.parametrize(
+    "key, guess",
+    [
+        ("algo.actor_lrr", "algo.actor_lr"),
+        ("train.num_env_step", "train.num_env_steps"),
+        ("algoo.gamma", "algo"),
+        ("algo.batch_size", "buffer.batch_size"),  # misplaced keys keep their hint
+    ],
+)
+def test_an_unknown_key_suggests_the_closest_valid_one(key, guess):
+    with pytest.raises(config.ConfigError, match=rf"\(did you mean {guess}\?\)"):
+        config.resolve("point", "sac", sets=[f"{key}=1"])
+    with pytest.raises(config.ConfigError, match=r"algo\.zzzz; valid in algo\."):  # nothing close: no guess
+        config.resolve("point", "sac", sets=["algo.zzzz=1"])
+
+
+def test_datasets_and_checkpoints_are_created_honouring_the_umask(tmp_path):
+    import numpy as np
+
+    from mjxrl.offline import io
+    from mjxrl.offline.base import Dataset
+
+    n = 3
+    data = Dataset(
+        obs=np.zeros((n, 4), np.float32),
+        action=np.zeros((n, 2), np.float32),
+        reward=np.zeros(n, np.float32),
+        next_obs=np.zeros((n, 4), np.float32),
+        terminated=np.array([0, 0, 1], bool),
+        truncated=np.zeros(n, bool),
+        timestep=np.arange(n, dtype=np.int32),
+    )
+    meta = {"env": "point", "env_config": {"name": "point", "task": {}}, "generator": {"algo": "ddpg"}}
+    old = os.umask(0o022)
+    try:
+        path = tmp_path / "point-umask-v0"  # a minari dataset is a directory
+        io.save(str(path), data, meta)
+        ckpt = checkpoint.save(
+            str(tmp_path / "run"), {"w": np.zeros(2)}, config.resolve("point", "sac"), 1, 500
+        )
+    finally:
+        os.umask(old)
+    for d in (path, ckpt):
+        assert oct(os.stat(d).st_mode & 0o777) == oct(0o755), d
+
+
+def test_a_non_integer_keep_k_is_refused_not_rounded(capsys):
+    with pytest.raises(
+        config.ConfigError, match=r"algo\.keep_k=2\.5 must be a whole number \(e\.g\. 2 or 3\)"
+    ):
+        config.resolve("point", "aqe", sets=["algo.keep_k=2.5"])
+    assert config.resolve("point", "aqe", sets=["algo.keep_k=4"]).algo.keep_k == 4.0
+    argv = ["sweep", "--env", "point", "--algo", "aqe", "--grid", "algo.keep_k=4,2.5", "--dry-run"]
+    assert main(argv) == 2
+    assert "algo.keep_k=2.5 must be a whole number" in capsys.readouterr().err

@@ -7,6 +7,7 @@ They differ only in a few knobs of ``AlgoConfig`` (each algo's preset in ``confi
   ``tanh_net``: a = clip(M tanh(mu) + M eps)         (DDPG, TD3, TD3+: tanh is the last layer)
   ``none``:     a = clip(p + M eps), inverting grads  (SOP_IG, section 3.3.2, eq. 3.2)
 - ``normalize_output``: SOP's mu <- mu / G if G = mean|mu| > 1 (section 3.3.1), before squashing
+  (``normalize_beta``: mu <- mu / max(G / beta, 1), the authors' 2019 code's cap beta)
 - ``target_policy`` / ``target_sigma`` / ``target_noise_clip``: the critic target's next action
 - ``actor_loss_noise``: the actor maximises Q at the noisy action (SAC without entropy)
 - ``policy_delay``, ``num_critics``, ``actor_q``: handled by the shared update
@@ -54,7 +55,7 @@ def make_spec(cfg: AlgoConfig, space: ActionSpace) -> ActorSpec:
 
     def mu_of(params, obs):
         mu = net.apply(params, obs)
-        return losses.normalize_output(mu) if cfg.normalize_output else mu
+        return losses.normalize_output(mu, cfg.normalize_beta) if cfg.normalize_output else mu
 
     def noisy(mu, noise):
         """Action from the (normalised) network output ``mu`` plus pre-scaled noise ``noise``."""
@@ -66,7 +67,7 @@ def make_spec(cfg: AlgoConfig, space: ActionSpace) -> ActorSpec:
 
     def explore(params, obs, key):
         raw = net.apply(params, obs)
-        mu = losses.normalize_output(raw) if cfg.normalize_output else raw
+        mu = losses.normalize_output(raw, cfg.normalize_beta) if cfg.normalize_output else raw
         noise = losses.gaussian_noise(key, mu.shape, cfg.explore_sigma)
         return noisy(mu, noise), raw
 

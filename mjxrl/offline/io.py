@@ -29,7 +29,6 @@ import json
 import os
 import re
 import shutil
-import tempfile
 from collections.abc import Callable
 from typing import Any
 
@@ -272,7 +271,10 @@ def _write_atomically(path: str, overwrite: bool, kind: str, write: Callable[[st
     parent = os.path.dirname(path)
     try:
         os.makedirs(parent, exist_ok=True)
-        tmp_dir = tempfile.mkdtemp(prefix=f".{os.path.basename(path)}.tmp-", dir=parent)
+        from ..logging import make_temp_dir
+
+        # a minari dataset is this folder, renamed: its mode honours the umask (mkdtemp's is 0700)
+        tmp_dir = make_temp_dir(parent, f".{os.path.basename(path)}.tmp-")
     except OSError as e:
         raise DatasetError(f"{path}: cannot write ({e.strerror})") from None
     try:
