@@ -350,7 +350,7 @@ class MjxEnv(BraxEnv):
             model = mjx.put_model(mj_model, impl="jax", device=device)
             if self.impl == "jax":  # C MuJoCo's plane-capsule contact frame, if asked (envs/contacts.py)
                 model = contacts.for_jax_model(model, self.physics.faithful_contacts)
-            if self.impl == "c":  # C MuJoCo on the host; the JAX model gives the Data layout (envs/cphysics.py)
+            if self.impl == "c":  # C MuJoCo on the host; the JAX model gives the layout (envs/cphysics.py)
                 from .cphysics import CPhysics
 
                 self.cphysics = CPhysics(

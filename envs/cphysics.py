@@ -1,12 +1,13 @@
 """``env.physics.impl = "c"``: C MuJoCo (float64, the engine gymnasium and dm_control run) stepped
 through ONE batched host callback inside the jitted program.
 
-On the CPU backend the "host" is the device: ``jax.pure_callback`` hands the callback the batch's
-arrays in place and nothing crosses a bus. ``vmap_method="broadcast_all"`` makes every ``vmap``
-level (seeds x envs, evaluation episodes) arrive as leading batch axes of one call, which loops over
-the envs in C (``mj_setState`` -> ``mj_step`` x frame_skip [-> ``mj_rnePostConstraint``]
-[-> ``mj_step1``] -> ``mj_getState``), on a thread pool when the batch is large enough. The
-callback has no JVP: the physics is not differentiable (model-free RL never needs it).
+On the CPU backend the "host" is the device: the callback (:func:`host_call`: a direct lowering to
+XLA's CPU Python callback, else ``jax.pure_callback``) gets the batch's buffers and nothing crosses a
+bus. ``vmap_method="broadcast_all"`` makes every ``vmap`` level (seeds x envs, evaluation episodes)
+arrive as leading batch axes of one call, which loops over the envs in C (``mj_setState`` ->
+``mj_step`` x frame_skip [-> ``mj_rnePostConstraint``] [-> ``mj_step1``] -> ``mj_getState``), on a
+thread pool when the batch is large enough. The physics is not differentiable: a gradient through
+it raises (model-free RL never needs one).
 
 State. ``pipeline_state`` stays an ``mjx.Data`` of the JAX layout (a subclass, :class:`CData`),
 so every task's observation and reward code reads ``qpos``, ``xpos``, ``sensordata``,
@@ -88,8 +89,10 @@ _BAD_STATE = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjt
                                     mujoco.mjtWarning.mjWARN_BADQACC))
 #: Environment variable: worker threads of the C loop (default: the machine's cores; 1 = no pool).
 THREADS_ENV = "MJXRL_C_THREADS"
-#: Smallest number of envs a worker thread is given (below it the pool's hand-off costs more than it saves).
-MIN_ENVS_PER_THREAD = 2
+#: Smallest number of envs a worker thread is given: the pool is used from 2 x this many envs. Measured
+#: on 2 shared cores (docs/envs.md): 2 threads were 0.8-1.0x of one at 4-16 envs (hopper, humanoid)
+#: and 1.0x (hopper) / 1.6x (humanoid) at 128.
+MIN_ENVS_PER_THREAD = 16
 
 
 #: Environment variable: "pure" forces ``jax.pure_callback`` instead of the direct host call below.
@@ -100,12 +103,13 @@ def _direct_host_call():
     """A host-call primitive lowered straight to XLA's CPU Python callback.
 
     ``jax.pure_callback`` ``device_put``s every argument back into a ``jax.Array`` before calling
-    the function (and the function's numpy work then has to undo that): ~230 us of its ~270 us per
-    call on the 2-core CPU machine, where one env step of hopper's C physics costs ~100 us. This
-    primitive hands the callback the numpy buffers themselves (~40 us per call), with the same
-    batching (``vmap_method="broadcast_all"``, JAX's own rule) and sharding handling. It uses JAX
-    internals (``jax._src``), so it is probed once (:func:`host_call`) and ``jax.pure_callback``
-    is used wherever the probe fails or ``MJXRL_C_CALLBACK=pure``.
+    the function (~70 us for one small array, ~35 us more per further one, on the 2-core CPU
+    machine): a trivial 17-output callback cost ~270 us per call that way and ~40 us through this
+    primitive, where one env step of hopper's C physics costs ~100 us. The primitive hands the
+    callback the numpy buffers themselves, with JAX's own batching rule (``vmap_method=
+    "broadcast_all"``) and callback sharding. It uses JAX internals (``jax._src``), so it is probed
+    once (:func:`host_call`) and ``jax.pure_callback`` is used wherever the probe fails or
+    ``MJXRL_C_CALLBACK=pure``.
     """
     from jax._src import core, dispatch, ffi
     from jax._src.callback import _callback_op_sharding, emit_python_callback
@@ -151,12 +155,16 @@ def host_call():
             try:
                 direct = _direct_host_call()
                 shape = (jax.ShapeDtypeStruct((3,), jnp.float32),)
-                probe = jax.jit(jax.vmap(jax.vmap(lambda x: direct(lambda a: (np.asarray(a) * 2,), shape, x)[0])))
+                double = lambda x: direct(lambda a: (np.asarray(a) * 2,), shape, x)[0]
+                probe = jax.jit(jax.vmap(jax.vmap(double)))
                 x = np.arange(12, dtype=np.float32).reshape(2, 2, 3)
                 if np.array_equal(np.asarray(probe(x)), 2 * x):
                     choice = direct
             except Exception as e:  # a JAX whose internals moved: the public path still works
-                warnings.warn(f"env.physics.impl=c: using jax.pure_callback (direct host call failed: {e!r})")
+                warnings.warn(
+                    f"env.physics.impl=c: using jax.pure_callback (direct host call failed: {e!r})",
+                    stacklevel=2,
+                )
         _HOST_CALL.append(choice)
     return _HOST_CALL[0]
 
@@ -295,7 +303,9 @@ class CPhysics:
         if not isinstance(c_value, np.ndarray) or c_value.dtype != np.float64:
             raise ValueError(f"env.physics.impl=c: MjData has no float64 field {name!r} to refresh")
         if c_value.size != np.size(jax_value):
-            raise ValueError(f"env.physics.impl=c: {name!r} has {c_value.size} values in C, {np.size(jax_value)} in MJX")
+            raise ValueError(
+                f"env.physics.impl=c: {name!r} has {c_value.size} values in C, {np.size(jax_value)} in MJX"
+            )
         if c_value.size:
             self.gathered.append((name, in_impl, tuple(np.shape(jax_value))))
 
@@ -308,7 +318,7 @@ class CPhysics:
         return CData(**fields, c_state=jnp.asarray(self._default_bits))
 
     def forward(self, data: CData, *, noact: bool = False) -> CData:
-        """``mj_forward`` at ``data``'s state (``noact``: with actuation disabled, dm_control's after_reset)."""
+        """``mj_forward`` at ``data``'s state (``noact``: actuation disabled, dm_control's after_reset)."""
         return self._call(("forward", bool(noact)), data)
 
     def step(self, data: CData, nstep: int, *, step1: bool = False) -> CData:
@@ -336,9 +346,10 @@ class CPhysics:
         public = _not_differentiable(public)
         packed = jnp.concatenate([data.c_state, jax.lax.bitcast_convert_type(public, jnp.uint32).ravel()])
         outs = [jax.ShapeDtypeStruct(data.c_state.shape, jnp.uint32)]
-        outs += [jax.ShapeDtypeStruct(getattr(data, f).shape, getattr(data, f).dtype) for f, _, _ in self.state_fields]
+        for field, _, _ in self.state_fields:
+            outs.append(jax.ShapeDtypeStruct(getattr(data, field).shape, getattr(data, field).dtype))
         for name, in_impl, shape in self.gathered:
-            outs.append(jax.ShapeDtypeStruct(shape, (data._impl if in_impl else data).__getattribute__(name).dtype))
+            outs.append(jax.ShapeDtypeStruct(shape, getattr(data._impl if in_impl else data, name).dtype))
         dtypes = [np.dtype(o.dtype) for o in outs]
         host = functools.partial(self._host, op, ftype, dtypes)
         results = self._host_call(host, outs, packed)
@@ -391,13 +402,15 @@ class CPhysics:
         values = iter(dtypes[1:])
         pos = 0
         for field, _, size in self.state_fields:
-            out.append(mirrored[:, pos : pos + size].astype(next(values)).reshape(batch + np.shape(self._template.__getattribute__(field))))
+            shape = np.shape(getattr(self._template, field))
+            out.append(mirrored[:, pos : pos + size].astype(next(values)).reshape(batch + shape))
             pos += size
         gathered = gathered.astype(ftype)
         pos = 0
         for _, _, shape in self.gathered:
             size = int(np.prod(shape))
-            out.append(np.ascontiguousarray(gathered[:, pos : pos + size]).astype(next(values), copy=False).reshape(batch + shape))
+            value = np.ascontiguousarray(gathered[:, pos : pos + size]).astype(next(values), copy=False)
+            out.append(value.reshape(batch + shape))
             pos += size
         return tuple(out)
 
@@ -413,7 +426,9 @@ class CPhysics:
         except queue.Empty:
             return _Workspace(self.model, [name for name, _, _ in self.gathered])
 
-    def _run(self, op: tuple, state: np.ndarray, gathered: np.ndarray, bad: np.ndarray, lo: int, hi: int) -> None:
+    def _run(
+        self, op: tuple, state: np.ndarray, gathered: np.ndarray, bad: np.ndarray, lo: int, hi: int
+    ) -> None:
         """Apply ``op`` to envs ``lo:hi`` of the batch, in place (one workspace, reused env to env).
 
         Every input the operation reads is set from the env's own state (``mj_setState`` of
@@ -445,7 +460,7 @@ class CPhysics:
                     mujoco.mj_step2(m, d)
                 else:  # pragma: no cover
                     raise ValueError(f"unknown C physics op {op!r}")
-                if ws.warning[_BAD_STATE[0]].number or ws.warning[_BAD_STATE[1]].number or ws.warning[_BAD_STATE[2]].number:
+                if any(ws.warning[w].number for w in _BAD_STATE):
                     bad[i] = True
                     mujoco.mj_resetData(m, d)  # clears the warning counters too
                 mujoco.mj_getState(m, d, state[i], STATE_SPEC)

@@ -755,4 +755,8 @@ _PHYSICS_HELP = {
     "cone": "friction cone: model | pyramidal | elliptic",
     "disable_eulerdamp": "disable implicit joint damping (faster, less faithful)",
     "faithful_contacts": "C MuJoCo's plane-capsule contact frame (true) or MJX's own (false)",
+    "impl": "physics implementation: auto (warp on a GPU with warp-lang, else jax) | jax | warp (MuJoCo "
+    "Warp) | c (C MuJoCo, float64, CPU backend only)",
+    "naconmax": "warp: contact slots shared by all worlds of one call (0 = sized from model and batch)",
+    "njmax": "warp: constraint rows per world (0 = sized from the model)",
 }
