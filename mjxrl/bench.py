@@ -319,12 +319,13 @@ def bench(cfg: Config, raw_steps: int, train_chunks: int, skip_train: bool = Fal
         "device": getattr(dev, "device_kind", str(dev)),
         "backend": jax.default_backend(),
         "jax": jax.__version__,
-        "matmul_precision": str(jax.config.jax_default_matmul_precision),
         "physics_impl": resolve_impl(cfg.env.physics.impl),
     }
     out.update(raw_env_rate(cfg, raw_steps))
     if not skip_train:
         out.update(train_rate(cfg, train_chunks))
+    # Read after the programs ran: building one applies ``train.matmul_precision``.
+    out["matmul_precision"] = str(jax.config.jax_default_matmul_precision)
     out.update(_memory(dev))
     return out
 
