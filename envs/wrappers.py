@@ -58,7 +58,7 @@ class TrainingEnv:
         self.reset_stages = int(getattr(env, "reset_stages", 0) or 0) if staged_reset else 0
         if self.reset_stages and getattr(env, "impl", "jax") == "warp":
             # Finishing a start early is a while loop per env; under vmap its batched predicate would
-            # batch warp's shared contact buffers (see train.make_evaluate).
+            # batch warp's shared contact buffers (see trainer.make_evaluate).
             raise ValueError(
                 f"{type(env).__name__}: its staged reset ({self.reset_stages} settling steps spread over "
                 "the previous episode) is not supported on env.physics.impl=warp yet; use env.physics.impl=jax"

@@ -18,7 +18,7 @@ import numpy as np
 from . import buffer
 from .config import Config
 from .envs.base import resolve_impl
-from .train import build, compile_program, seed_keys
+from .trainer import build, compile_program, seed_keys
 from .types import Transition
 
 
@@ -367,7 +367,7 @@ def brax_side_by_side(cfg: Config) -> dict[str, Any]:
     from brax.training.agents.sac import networks as sac_networks
     from brax.training.agents.sac import train as brax_sac
 
-    from .train import run
+    from .trainer import run
 
     _shim_device_put_replicated()
     t, a = cfg.train, cfg.algo

@@ -83,6 +83,27 @@ def _paths(tree: Any) -> list[str]:
     return [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
 
 
+#: Leaf paths renamed since a checkpoint format 1 was first written (old prefix -> new prefix):
+#: SAC's temperature moved into the learner's own state leaf (``LearnerState.extra``).
+RENAMED_PATHS = (
+    (".learner.log_alpha", ".learner.extra.log_alpha"),
+    (".learner.alpha_opt", ".learner.extra.alpha_opt"),
+)
+
+
+def _saved_paths(meta: dict[str, Any]) -> list[str]:
+    """The checkpoint's leaf paths, in today's names (``RENAMED_PATHS``); the leaves keep their order
+    whenever a rename keeps the fields' order, as these do (``extra`` is the learner's last field)."""
+    out = []
+    for path in meta.get("paths", []):
+        for old, new in RENAMED_PATHS:
+            if path == old or path.startswith((old + ".", old + "[")):
+                path = new + path[len(old) :]
+                break
+        out.append(path)
+    return out
+
+
 def _complete(root: str) -> list[str]:
     if not os.path.isdir(root):
         return []
@@ -153,7 +174,7 @@ def restore_part(path: str, template: Any, prefix: str) -> Any:
     seed, otherwise the seed counts must agree. Used by ``mjxrl train --init-from``.
     """
     meta = read_meta(path)
-    saved = {p: i for i, p in enumerate(meta.get("paths", []))}
+    saved = {p: i for i, p in enumerate(_saved_paths(meta))}
     leaves, treedef = jax.tree.flatten(template)
     wanted = [prefix + p for p in _paths(template)]
     missing = [p for p in wanted if p not in saved]
@@ -185,7 +206,7 @@ def restore(path: str, template: Any) -> Any:
     """Load the state saved in ``path`` into the structure of ``template`` (shapes and dtypes checked)."""
     meta = read_meta(path)
     leaves, treedef = jax.tree.flatten(template)
-    if meta.get("num_leaves") != len(leaves) or meta.get("paths") != _paths(template):
+    if meta.get("num_leaves") != len(leaves) or _saved_paths(meta) != _paths(template):
         raise CheckpointError(
             f"checkpoint {path} holds a different train-state structure than this config builds "
             "(a structural config field changed, or the checkpoint comes from another mjxrl version)"

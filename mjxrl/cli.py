@@ -7,9 +7,7 @@ import json
 import os
 import sys
 import textwrap
-import time
 from collections.abc import Sequence
-from typing import Any
 
 EXIT_USAGE = 2
 #: A run stopped because its learner became NaN/Inf (the last good checkpoint is kept).
@@ -30,7 +28,7 @@ def _config_help() -> str:
         lines += ["      " + t for t in textwrap.wrap(help_text, 90)]
     lines.append(
         "\npresets compose in this order (later wins): dataclass defaults <- configs/env/ENV.toml <- "
-        "configs/algo/ALGO.toml <- configs/tuned/ENV-ALGO.toml <- --config FILE <- --set"
+        "configs/algo/ALGO.toml <- [tuned.ALGO] of configs/env/ENV.toml <- --config FILE <- --set"
     )
     return "\n".join(lines)
 
@@ -70,6 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_run_args(train, env_required=False)
     train.add_argument("--out", help="run directory (default runs/ENV-ALGO-TIMESTAMP)")
+    train.add_argument(
+        "--wandb",
+        metavar="PROJECT",
+        help="also log to this Weights & Biases project (train.wandb; --set train.wandb_mode=offline "
+        "without a network)",
+    )
     train.add_argument(
         "--resume",
         metavar="RUN_DIR",
@@ -215,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .offline import dataset_cli
 
     dataset_cli.add_parser(sub)
-    from . import reproduce
+    from .thesis import cli as reproduce
 
     reproduce.add_parser(sub)
 
@@ -286,6 +290,45 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument(
         "--fps", type=Number(float, above=0), default=30.0, help="target frame rate (real time)"
     )
+
+    evaluate = sub.add_parser(
+        "eval",
+        help="score a run's checkpoint with its own evaluation program (mean ± std return per seed)",
+        description="Score a checkpoint of an `mjxrl train` run on the device with the run's own "
+        "evaluation program and keys: the final checkpoint with the run's settings reproduces the run's "
+        "last eval.csv rows. Seeds are indices 0 .. train.num_seeds - 1 into the run's seeds.",
+    )
+    evaluate.add_argument("run", metavar="RUN_DIR", help="run directory (or RUN_DIR/checkpoints/step_N)")
+    evaluate.add_argument(
+        "--episodes", type=Number(int, 1), help="episodes per seed (default the run's train.eval_episodes)"
+    )
+    evaluate.add_argument("--seeds", metavar="I,J,...", help="seed indices, e.g. 0,1 or 0-3 (default all)")
+    evaluate.add_argument(
+        "--checkpoint",
+        type=Number(int, 0),
+        metavar="STEP",
+        help="env step of the checkpoint (default newest)",
+    )
+    evaluate.add_argument(
+        "--stochastic", action="store_true", help="act with the exploring policy (default deterministic)"
+    )
+    evaluate.add_argument("--json", metavar="FILE", help="also write the results (every episode) as JSON")
+
+    export = sub.add_parser(
+        "export",
+        help="write a run's actor as a plain .npz (weights + JSON spec) for numpy inference",
+        description="Write one seed's deterministic actor of an `mjxrl train` run as an .npz of plain "
+        "arrays with a JSON spec; mjxrl.export.numpy_policy (docs/api.md) runs it with numpy alone.",
+    )
+    export.add_argument("run", metavar="RUN_DIR", help="run directory (or RUN_DIR/checkpoints/step_N)")
+    export.add_argument("--out", required=True, metavar="FILE", help="the .npz file to write")
+    export.add_argument("--seed", type=Number(int, 0), default=0, help="seed index (default 0)")
+    export.add_argument(
+        "--checkpoint",
+        type=Number(int, 0),
+        metavar="STEP",
+        help="env step of the checkpoint (default newest)",
+    )
     return parser
 
 
@@ -299,6 +342,8 @@ def _resolve(args: argparse.Namespace, extra_sets: Sequence[str] = ()):
         sets.append(f"train.num_env_steps={args.steps}")
     if getattr(args, "num_envs", None) is not None:
         sets.append(f"env.num_envs={args.num_envs}")
+    if getattr(args, "wandb", None):
+        sets.append(f"train.wandb={json.dumps(args.wandb)}")
     cfg = resolve(args.env, args.algo, files=args.config, sets=[*sets, *extra_sets])
     _process_options(cfg)
     return cfg
@@ -307,7 +352,7 @@ def _resolve(args: argparse.Namespace, extra_sets: Sequence[str] = ()):
 def _process_options(cfg) -> None:
     """Settings of the whole process that must precede the first device use (XLA reads its flags
     when the backend starts): ``train.xla_command_buffers``."""
-    from .train import apply_xla_command_buffers
+    from .trainer import apply_xla_command_buffers
 
     apply_xla_command_buffers(cfg.train.xla_command_buffers)
 
@@ -320,14 +365,17 @@ def _first_line(doc: str | None) -> str:
 def cmd_list() -> int:
     """Every env, online algo and offline learner, one line each: the env class's docstring, the
     algo preset's header comment (configs/algo/<name>.toml), the offline config class's docstring."""
-    from .algos import list_algos
+    from .algos import learner_of, list_algos
     from .config import preset_summary
     from .envs import env_class, list_envs
     from .offline.registry import get, list_offline_algos
 
     sections = [
         ("envs (train --env)", [(n, _first_line(env_class(n).__doc__)) for n in list_envs()]),
-        ("algos (train --algo)", [(n, preset_summary("algo", n)) for n in list_algos()]),
+        (
+            "algos (train --algo; [learner])",
+            [(n, f"[{learner_of(n).name}] {preset_summary('algo', n)}") for n in list_algos()],
+        ),
         (
             "offline learners (offline --algo)",
             [(n, _first_line(get(n).config_cls.__doc__)) for n in list_offline_algos()],
@@ -341,414 +389,56 @@ def cmd_list() -> int:
     return 0
 
 
-#: Fields a resumed run may change: they do not alter what the run has computed so far.
-RESUMABLE_FIELDS = {"train.num_env_steps", "train.checkpoint_interval", "train.tensorboard", "train.devices"}
-
-
-class _Resume:
-    """What ``--resume RUN_DIR`` continues: the config, the checkpoints to try (newest readable first;
-    older ones are the fall-backs past a damaged one), the newest's meta, and notes to print."""
-
-    def __init__(self, cfg, candidates, meta, damaged, edited):
-        self.cfg, self.candidates, self.meta = cfg, candidates, meta
-        self.damaged = damaged  # [(folder, error)] of newer checkpoints whose meta.json is unreadable
-        self.edited = edited  # [(key, value in config.json, value used)]: _edited_fields
-
-    @property
-    def finished(self) -> bool:
-        return int(self.meta["env_steps"]) >= self.cfg.train.num_env_steps
-
-
-def _flat_config(d: dict, prefix: str = "") -> dict:
-    """``{"algo": {"gamma": 0.99}}`` -> ``{"algo.gamma": 0.99}`` (env.task stays one value)."""
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict) and k != "task":
-            out.update(_flat_config(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
-def _edited_fields(run_dir: str, saved: dict, used: dict) -> list[tuple[str, Any, Any]]:
-    """``(key, value in config.json, value used)`` of every field where ``run_dir/config.json``
-    differs from the checkpoint's config ``saved`` (a user's edit, or the --steps of a session that
-    stopped before its first checkpoint) and the resume does not use the file's value (``used``: the
-    checkpoint's config with this command's --steps/--set)."""
-    try:
-        with open(os.path.join(run_dir, "config.json")) as f:
-            on_disk = json.load(f)
-    except (OSError, ValueError):
-        return []
-    if not isinstance(on_disk, dict):
-        return []
-    plain = lambda x: _flat_config(json.loads(json.dumps(x, default=str)))
-    disk, ckpt, now = plain(on_disk), plain(saved), plain(used)
-    keys = sorted(set(disk) | set(ckpt))
-    return [
-        (k, disk.get(k), now.get(k)) for k in keys if disk.get(k) != ckpt.get(k) and disk.get(k) != now.get(k)
-    ]
-
-
-def _resume_config(args: argparse.Namespace) -> _Resume:
-    """What ``--resume RUN_DIR`` continues (``_Resume``); ConfigError on any mismatch."""
-    from . import checkpoint
-    from .config import ConfigError, merge, parse_set, resolve, to_dict
-    from .logging import unfinished_note
-
-    given = [
-        flag
-        for flag, on in (
-            ("--out", args.out),
-            ("--env", args.env),
-            ("--algo", args.algo),
-            ("--config", args.config),
-            ("--seeds", args.seeds is not None),
-            ("--init-from", args.init_from),
-            ("--overwrite", args.overwrite),
-        )
-        if on
-    ]
-    if given:
-        raise ConfigError(
-            f"--resume RUN_DIR continues the run there with its own config: leave out {', '.join(given)}; "
-            f"only --steps and --set of {', '.join(sorted(RESUMABLE_FIELDS))} may be given"
-        )
-    candidates = checkpoint.complete(args.resume)
-    if not candidates:
-        note = unfinished_note(os.path.abspath(args.resume))
-        note = (
-            f": it holds a run {note}; run the same `mjxrl train` command again with --overwrite to "
-            "start it afresh"
-            if note
-            else ""
-        )
-        raise ConfigError(
-            f"--resume {args.resume}: no complete checkpoint in {args.resume}/checkpoints{note}"
-        )
-    damaged, meta = [], None
-    for path in candidates:  # the newest checkpoint whose meta.json reads
-        try:
-            meta = checkpoint.read_meta(path)
-            break
-        except checkpoint.DamagedCheckpointError as e:
-            damaged.append((path, e))
-        except checkpoint.CheckpointError as e:
-            raise ConfigError(f"--resume {args.resume}: {e}") from None
-    if meta is None:
-        raise ConfigError(
-            f"--resume {args.resume}: every checkpoint is damaged ({'; '.join(str(e) for _, e in damaged)})"
-        )
-    try:
-        saved = resolve(extra=meta["config"])
-    except (ConfigError, KeyError) as e:
-        raise ConfigError(f"--resume {args.resume}: checkpoint {candidates[len(damaged)]}: {e}") from None
-    sets = list(args.set) + ([f"train.num_env_steps={args.steps}"] if args.steps is not None else [])
-    raw = meta["config"]
-    for item in sets:  # the user's changes go on top of the saved config
-        raw = merge(raw, parse_set(item))
-    cfg = resolve(extra=raw)
-
-    changed = sorted(
-        k for k, v in _flat_config(to_dict(cfg)).items() if _flat_config(to_dict(saved)).get(k) != v
-    )
-    bad = [k for k in changed if k not in RESUMABLE_FIELDS]
-    if bad:
-        raise ConfigError(
-            f"--resume {args.resume}: cannot change {', '.join(bad)} of a checkpointed run; "
-            f"a resume may change only {', '.join(sorted(RESUMABLE_FIELDS))}"
-        )
-    if cfg.train.num_env_steps < meta["env_steps"]:
-        raise ConfigError(
-            f"--resume: train.num_env_steps={cfg.train.num_env_steps} is below the checkpoint's "
-            f"{meta['env_steps']}"
-        )
-    edited = _edited_fields(args.resume, to_dict(saved), to_dict(cfg))
-    return _Resume(cfg, candidates[len(damaged) :], meta, damaged, edited)
-
-
-def _edited_note(run_dir: str, edited: list[tuple[str, Any, Any]]) -> str:
-    """The warning for a config.json that differs from the checkpoint's config."""
-    shown = "; ".join(
-        f"{k}: {json.dumps(disk)} in config.json, {json.dumps(used)} used" for k, disk, used in edited[:8]
-    )
-    more = f" and {len(edited) - 8} more" if len(edited) > 8 else ""
-    text = (
-        f"{run_dir}/config.json differs from the config its checkpoint was saved with ({shown}{more}); "
-        "a resume continues the checkpoint's config (with this command's --steps/--set), so these "
-        "values of config.json are discarded and the file is rewritten"
-    )
-    flags = [f"--set {k}={json.dumps(disk)}" for k, disk, _ in edited if k in RESUMABLE_FIELDS]
-    if flags:
-        text += f"; to apply those a resume may change, give {' '.join(flags)}"
-    return text
-
-
-class _StopOnSignal:
-    """SIGINT/SIGTERM ask the run to checkpoint at the next chunk boundary and exit; a second one aborts."""
-
-    def __init__(self):
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self):
-        import signal
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, frame):
-        if self.signum is not None:  # second signal: stop now (the last checkpoint is kept)
-            raise KeyboardInterrupt
-        self.signum = signum
-        print(
-            "\nmjxrl: stop requested; saving a checkpoint at the end of this chunk (again to abort)",
-            file=sys.stderr,
-        )
-
-    def requested(self) -> bool:
-        return self.signum is not None
-
-    def __exit__(self, *exc):
-        import signal
-
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        return False
-
-
-def _warm_start(program, cfg, source: str):
-    """Initial state of a new run whose learner comes from ``source``'s newest checkpoint."""
-    import jax
-
-    from . import checkpoint
-    from .config import ConfigError
-    from .train import seed_keys
-
-    path = checkpoint.latest(source)
-    if path is None:
-        raise ConfigError(f"--init-from {source}: no complete checkpoint in {source}/checkpoints")
-    state = program.init(seed_keys(cfg))
-    try:
-        learner = checkpoint.restore_part(path, jax.eval_shape(lambda: state.learner), ".learner")
-    except checkpoint.CheckpointError as e:
-        raise ConfigError(f"--init-from {source}: {e}") from None
-    return state._replace(learner=learner), path
-
-
-class _NullWriter:
-    """The run writer of the non-writing processes of a multi-host run."""
-
-    def train_row(self, *args: Any) -> None:
-        pass
-
-    def eval_row(self, env_steps: int, result: dict) -> list[dict[str, float]]:
-        return []
-
-    def close(self) -> None:
-        pass
-
-
-def _restore_intact(res: _Resume, template, run_dir: str):
-    """(state, meta, folder) of the newest of ``res.candidates`` that restores; a damaged newer one is
-    set aside (``checkpoint.set_aside``) once an older one has restored, with a warning."""
-    from . import checkpoint
-    from .config import ConfigError
-
-    damaged = list(res.damaged)
-    for path in res.candidates:
-        try:
-            meta = checkpoint.read_meta(path)
-            state = checkpoint.restore(path, template)
-        except checkpoint.DamagedCheckpointError as e:
-            damaged.append((path, e))
-            continue
-        except checkpoint.CheckpointError as e:
-            raise ConfigError(f"--resume {run_dir}: {e}") from None
-        for bad, e in damaged:
-            kept = checkpoint.set_aside(bad)
-            print(
-                f"mjxrl: warning: {e}; resuming from the newest intact checkpoint, {path} "
-                f"({int(meta['env_steps']):,} env steps per seed); the damaged one is kept as {kept}",
-                file=sys.stderr,
-            )
-        return state, meta, path
-    raise ConfigError(
-        f"--resume {run_dir}: no intact checkpoint ({'; '.join(str(e) for _, e in damaged)}); the run's "
-        "files are untouched"
-    )
-
-
-def _finished_message(out: str, cfg, meta) -> str:
-    steps, log = int(meta["env_steps"]), cfg.train.log_interval
-    return (
-        f"mjxrl train: {out} is finished: its checkpoint is at {steps:,} env steps per seed, its "
-        f"train.num_env_steps; nothing to do (nothing was changed). To train it further: mjxrl train "
-        f"--resume {out} --steps N with N > {steps:,}, a multiple of train.log_interval={log:,} "
-        f"(e.g. --steps {2 * steps})"
-    )
-
-
-def _before_first_checkpoint(out: str, args: argparse.Namespace) -> str:
-    """Clean-up of a NEW run that failed before its first checkpoint: with --overwrite, the run it was
-    replacing is put back; otherwise its files are kept (for the error's diagnosis) and the returned
-    note says the directory cannot be resumed, only overwritten."""
-    from .logging import undo_overwrite
-
-    if args.overwrite and undo_overwrite(out):
-        return f"no checkpoint had been written, so the run {out} held before --overwrite is back in place"
-    return (
-        f"no checkpoint had been written, so {out} cannot be resumed; once the cause is fixed, run the "
-        "same command again with --overwrite (it replaces these files)"
-    )
+def _exit_code(outcome) -> int:
+    """The exit code of a finished session (``session.Outcome``); prints the run directory, except
+    after an unsafe-state stop (which the session has reported)."""
+    if outcome.unsafe:
+        return EXIT_NONFINITE
+    print(outcome.out)
+    return 128 + outcome.signum if outcome.signum is not None else 0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from . import checkpoint
-    from .config import ConfigError, short_run_warnings, to_json
-    from .distributed import is_main
-    from .logging import Progress, RunWriter, check_out_dir, finish_overwrite, prepare_out_dir, record_session
-    from .sweep import check_fits
-    from .train import UnsafeStateError, build, compile_program, entry_mesh, run, seed_keys
+    from . import session
+    from .config import ConfigError, to_json
 
-    start, resume_at, init_path, res = None, None, None, None
+    res = None
     if args.resume:
-        res = _resume_config(args)
+        given = [
+            flag
+            for flag, on in (
+                ("--out", args.out),
+                ("--env", args.env),
+                ("--algo", args.algo),
+                ("--config", args.config),
+                ("--seeds", args.seeds is not None),
+                ("--init-from", args.init_from),
+                ("--overwrite", args.overwrite),
+            )
+            if on
+        ]
+        if given:
+            raise ConfigError(
+                "--resume RUN_DIR continues the run there with its own config: leave out "
+                f"{', '.join(given)}; only --steps and --set of "
+                f"{', '.join(sorted(session.RESUMABLE_FIELDS))} may be given"
+            )
+        sets = list(args.set) + ([f"train.num_env_steps={args.steps}"] if args.steps is not None else [])
+        sets += [f"train.wandb={json.dumps(args.wandb)}"] if args.wandb else []
+        res = session.resume_config(args.resume, sets)
         cfg = res.cfg
         _process_options(cfg)
-        out = os.path.abspath(args.resume)
     else:
         if not args.env:
             raise ConfigError("mjxrl train needs --env ENV (see `mjxrl list`), or --resume RUN_DIR")
         cfg = _resolve(args)
-        out = None
     if args.dry_run:
         print(to_json(cfg))
         return 0
-    if res is not None and res.finished:  # nothing to run: no compile, no new session in run.json
-        if res.edited:
-            print(f"mjxrl: warning: {_edited_note(out, res.edited)}", file=sys.stderr)
-        print(_finished_message(out, cfg, res.meta), file=sys.stderr)
-        print(out)
-        return 0
-    if not args.resume:
-        out = args.out or os.path.join(
-            "runs", f"{cfg.env.name}-{cfg.algo.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-        )
-        if is_main():
-            check_out_dir(out, overwrite=args.overwrite)  # refuse before compiling or warm-starting
-    components = build(cfg)
-    mesh = entry_mesh(cfg.train.num_seeds, cfg.train.devices)
-    check_fits(cfg, devices=1 if mesh is None else mesh.devices.size, components=components)
-    if is_main():
-        for w in short_run_warnings(cfg) if not args.resume else []:
-            print(f"mjxrl: warning: {w}", file=sys.stderr)
-        if res is not None and res.edited:
-            print(f"mjxrl: warning: {_edited_note(out, res.edited)}", file=sys.stderr)
-    program = compile_program(cfg, components=components)
-    if args.resume:
-        import jax
-
-        template = jax.eval_shape(program.init, seed_keys(cfg))
-        state, meta, _ = _restore_intact(res, template, args.resume)
-        start = (state, int(meta["chunk"]))
-        resume_at = int(meta["env_steps"])
-    else:
-        if args.init_from:
-            state, init_path = _warm_start(program, cfg, args.init_from)
-            start = (state, 0)
-        if is_main():
-            out = prepare_out_dir(out, overwrite=args.overwrite)
-    fresh = is_main() and not args.resume  # a failure before its first checkpoint is cleaned up
-    saved = {"env_steps": None}
-    writer: Any = _NullWriter()
-    try:
-        if is_main():
-            writer = RunWriter(out, cfg, tensorboard=cfg.train.tensorboard, resume_at=resume_at)
-            env = program.components.env
-            # C MuJoCo's plane-capsule contact frame (envs/contacts.py; impl=c is C MuJoCo itself)
-            faithful = env.physics.faithful_contacts or env.impl == "c"
-            extra = {"physics_impl": env.impl, "faithful_contacts": faithful}
-            if init_path:
-                extra["init_from"] = os.path.abspath(init_path)
-            warnings = record_session(out, resume_at or 0, extra)
-        else:  # another host of a multi-host run: computes its entries, process 0 writes the files
-            warnings, args.quiet = [], True
-        progress = Progress(
-            cfg.train.num_env_steps, cfg.train.num_seeds, quiet=args.quiet, start_env_steps=resume_at or 0
-        )
-        for w in warnings:
-            print(
-                f"mjxrl: warning: since the last session of this run, {w}; the resumed run may not "
-                "repeat the uninterrupted one bit for bit",
-                file=sys.stderr,
-            )
-        if not args.quiet:
-            verb = f"resuming at {resume_at:,} env steps" if resume_at is not None else "training"
-            if init_path:
-                verb += f" from the learner of {init_path}"
-            print(
-                f"mjxrl: {verb} {cfg.algo.name} on {cfg.env.name}, {cfg.train.num_seeds} seed(s) -> {out}",
-                file=sys.stderr,
-            )
-            print("mjxrl: compiling (the first chunk includes compile time) ...", file=sys.stderr)
-
-        def on_chunk(env_steps, row, sps):
-            writer.train_row(env_steps, row, sps)
-            progress.chunk(env_steps, sps)
-
-        def on_eval(env_steps, result):
-            progress.eval(writer.eval_row(env_steps, result))
-
-        def on_checkpoint(state, chunks_done, env_steps):
-            checkpoint.save(out, state, cfg, chunks_done, env_steps)
-            if saved["env_steps"] is None and fresh and args.overwrite:
-                finish_overwrite(out)  # the new run has proven itself: the replaced one goes now
-            saved["env_steps"] = env_steps
-
-        stopper = _StopOnSignal()
-        try:
-            with stopper:
-                run(
-                    cfg,
-                    on_chunk=on_chunk,
-                    on_eval=on_eval,
-                    program=program,
-                    on_checkpoint=on_checkpoint,
-                    start=start,
-                    should_stop=stopper.requested,
-                )
-        finally:
-            progress.finish()
-    except UnsafeStateError as e:
-        writer.close()
-        if fresh and saved["env_steps"] is None:
-            kept = _before_first_checkpoint(out, args)
-        else:
-            last = checkpoint.latest(out)
-            kept = f"the last good checkpoint is {last}; files written so far are kept"
-        print(f"\nmjxrl train: error: {e} {kept}", file=sys.stderr)
-        return EXIT_NONFINITE
-    except BaseException:
-        writer.close()
-        if fresh and saved["env_steps"] is None:
-            print(f"mjxrl train: {_before_first_checkpoint(out, args)}", file=sys.stderr)
-        raise
-    finally:
-        writer.close()
-    if stopper.signum is not None:
-        print(
-            f"mjxrl: stopped by signal {stopper.signum} after {saved['env_steps']:,} env steps per seed; "
-            f"continue with: mjxrl train --resume {out}",
-            file=sys.stderr,
-        )
-        print(out)
-        return 128 + stopper.signum
-    if is_main():
-        print(progress.summary(out), file=sys.stderr)
-    print(out)
-    return 0
+    outcome = session.train(
+        cfg, args.out, resume=res, init_from=args.init_from, overwrite=args.overwrite, quiet=args.quiet
+    )
+    return _exit_code(outcome)
 
 
 def _sweep_command(args: argparse.Namespace, out: str) -> str:
@@ -770,19 +460,10 @@ def _sweep_command(args: argparse.Namespace, out: str) -> str:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .config import ConfigError, short_run_warnings
-    from .logging import (
-        OutputDirError,
-        Progress,
-        check_out_dir,
-        finish_overwrite,
-        has_checkpoint,
-        prepare_out_dir,
-        record_session,
-        undo_overwrite,
-    )
-    from .sweep import check_resume, describe_plan, parse_grid, plan, resume_status, run_sweep
-    from .train import UnsafeStateError
+    from . import session
+    from .config import ConfigError
+    from .logging import OutputDirError, check_out_dir
+    from .sweep import describe_plan, parse_grid
 
     if not 0 < args.memory_fraction <= 1:
         raise ConfigError(f"--memory-fraction {args.memory_fraction}: must be in (0, 1]")
@@ -801,25 +482,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     seeds = args.seeds
     if seeds is None:
         seeds = _resolve(args).train.num_seeds
-    p = plan(args.env, args.algo, grid, seeds, args.config, sets, memory_fraction=args.memory_fraction)
-    status = None
-    if args.resume:  # every check before anything in --out is written
-        out = os.path.abspath(args.out)
-        partition = check_resume(out, p)
-        if partition != [q.points for q in p.programs]:  # keep the split the sweep ran with
-            p = plan(
-                args.env,
-                args.algo,
-                grid,
-                seeds,
-                args.config,
-                sets,
-                memory_fraction=args.memory_fraction,
-                partition=partition,
-            )
-        status = resume_status(out, p)
-    info = describe_plan(p)
+    # With --resume, every check against the sweep in --out comes before anything there is written.
+    p, status = session.plan_sweep(
+        args.env,
+        args.algo,
+        grid,
+        seeds,
+        args.config,
+        sets,
+        memory_fraction=args.memory_fraction,
+        resume_out=args.out if args.resume else None,
+    )
     if args.dry_run:
+        info = describe_plan(p)
         if status is not None:
             info["resume"] = [
                 {"program": n, "complete": s.complete, "env_steps": s.env_steps} for n, s in enumerate(status)
@@ -831,106 +506,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 info["out_error"] = str(e)
         print(json.dumps(info, indent=1, default=str))
         return 0
-    cfg0 = p.configs[0]
-    if not args.resume:
-        for w in dict.fromkeys(w for c in p.configs for w in short_run_warnings(c)):
-            print(f"mjxrl: warning: {w}", file=sys.stderr)
-        out = args.out or os.path.join(
-            "runs", f"sweep-{cfg0.env.name}-{cfg0.algo.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-        )
-        out = prepare_out_dir(out, overwrite=args.overwrite)
-    extra: dict[str, Any] = {"sweep": {k: info[k] for k in ("grid", "vmapped_keys", "structural_keys")}}
-    if status is not None:
-        extra["resumed"] = [{"program": n, "env_steps": s.env_steps} for n, s in enumerate(status)]
-    warnings = record_session(out, 0, extra)
-    log = (lambda msg: None) if args.quiet else (lambda msg: print(f"mjxrl: {msg}", file=sys.stderr))
-    if status is not None:
-        for w in warnings:
-            print(
-                f"mjxrl: warning: since the last session of this sweep, {w}; the resumed programs may not "
-                "repeat the uninterrupted ones bit for bit",
-                file=sys.stderr,
-            )
-    verb = "resuming the sweep" if status is not None else "sweep"
-    log(f"{verb} of {len(p.points)} point(s) x {seeds} seed(s), {cfg0.algo.name} on {cfg0.env.name} -> {out}")
-    log(f"vmapped in one program: {', '.join(p.vmapped_keys) or '(none)'}")
-    log(f"structural (one program per value): {', '.join(p.structural_keys) or '(none)'}")
-    if status is not None:
-        done = [n + 1 for n, s in enumerate(status) if s.complete]
-        log(f"finished program(s), skipped: {', '.join(map(str, done)) or '(none)'}")
-    progress: dict[str, Any] = {}
-
-    def on_program(n, prog):
-        structural = {k: p.points[prog.points[0]][k] for k in p.structural_keys}
-        what = ", ".join(f"{k}={v}" for k, v in structural.items()) or "all points"
-        est = info["programs"][n]["estimated_bytes"] / 2**20
-        at = status[n].env_steps if status is not None else 0
-        log(
-            f"program {n + 1}/{len(p.programs)}: {what}; points {prog.points} x {seeds} seeds "
-            f"= {len(prog.points) * seeds} entries, replay buffers ~{est:,.0f} MiB; "
-            + (f"resuming at {at:,} env steps; " if at else "")
-            + "compiling ..."
-        )
-        progress["p"] = Progress(
-            prog.cfg.train.num_env_steps, len(prog.points) * seeds, quiet=args.quiet, start_env_steps=at
-        )
-
-    replacing = {"on": bool(args.overwrite)}  # --overwrite: the old sweep stays until a checkpoint
-
-    def on_chunk(steps, row, sps):
-        progress["p"].chunk(steps, sps)
-        if replacing["on"] and has_checkpoint(out):
-            finish_overwrite(out)
-            replacing["on"] = False
-
-    stopper = _StopOnSignal()
-    try:
-        with stopper:
-            rows = run_sweep(
-                p,
-                out,
-                on_program=on_program,
-                on_chunk=on_chunk,
-                on_eval=lambda steps, rows: progress["p"].eval(rows),
-                on_program_end=lambda n: progress["p"].finish(),
-                early_at=args.early_at,
-                resume=args.resume,
-                should_stop=stopper.requested,
-            )
-    except BaseException as e:
-        if replacing["on"] and not has_checkpoint(out) and undo_overwrite(out):
-            print(
-                f"mjxrl sweep: no checkpoint had been written, so the sweep {out} held before --overwrite "
-                "is back in place",
-                file=sys.stderr,
-            )
-            replacing["on"] = False
-        if not isinstance(e, UnsafeStateError):
-            raise
-        print(
-            f"\nmjxrl sweep: error: {e}; files written so far and earlier checkpoints are kept in {out}",
-            file=sys.stderr,
-        )
-        return EXIT_NONFINITE
-    if replacing["on"]:  # stopped by a signal right after its first checkpoint, or before any
-        if rows is not None or has_checkpoint(out):
-            finish_overwrite(out)
-        else:
-            undo_overwrite(out)
-    if rows is None:
-        signum = stopper.signum or 0
-        print(
-            f"mjxrl: stopped by signal {signum}; the running program checkpointed at the end of its chunk; "
-            f"continue with: {_sweep_command(args, out)}",
-            file=sys.stderr,
-        )
-        print(out)
-        return 128 + signum
-    if not args.quiet and rows:
-        with open(os.path.join(out, "summary.md")) as f:
-            print(f.read(), file=sys.stderr, end="")
-    print(out)
-    return 0
+    outcome = session.sweep(
+        p,
+        args.out,
+        status=status,
+        overwrite=args.overwrite,
+        quiet=args.quiet,
+        early_at=args.early_at,
+        resume_command=lambda out: _sweep_command(args, out),
+    )
+    return _exit_code(outcome)
 
 
 def _raw_only_intervals(num_envs: int, keep: str = "") -> list[str]:
@@ -1108,15 +693,21 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             return cmd_offline(args)
         if args.command == "reproduce":
-            from . import reproduce
+            from .thesis import cli as reproduce
 
             return reproduce.handle(args)
         if args.command == "dataset":
             from .offline import dataset_cli
 
             return dataset_cli.handle(args)
-        if args.command in ("plot", "table", "render"):
-            return {"plot": cmd_plot, "table": cmd_table, "render": cmd_render}[args.command](args)
+        if args.command in ("plot", "table", "render", "eval", "export"):
+            return {
+                "plot": cmd_plot,
+                "table": cmd_table,
+                "render": cmd_render,
+                "eval": cmd_eval,
+                "export": cmd_export,
+            }[args.command](args)
     except (ConfigError, OutputDirError, ResultsError, RenderError, CheckpointError) as e:
         print(f"mjxrl {args.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -1125,6 +716,47 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     parser.error(f"unknown command {args.command}")
     return EXIT_USAGE
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from .policy import PolicyError, evaluate, format_table, parse_seeds
+
+    try:
+        res = evaluate(
+            args.run,
+            parse_seeds(args.seeds),
+            args.episodes,
+            args.checkpoint,
+            deterministic=not args.stochastic,
+        )
+    except PolicyError as e:
+        print(f"mjxrl eval: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    print(format_table(res))
+    if args.json:
+        folder = os.path.dirname(os.path.abspath(args.json))
+        os.makedirs(folder, exist_ok=True)
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=1)
+            f.write("\n")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from .export import export_policy
+    from .policy import PolicyError
+
+    try:
+        spec = export_policy(args.run, args.out, args.seed, args.checkpoint)
+    except PolicyError as e:
+        print(f"mjxrl export: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    src = spec["source"]
+    print(
+        f"{args.out}: {spec['algo']} actor {spec['layer_sizes']} of seed {src['seed']} at "
+        f"{src['env_steps']:,} env steps ({src['checkpoint']})"
+    )
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Typed, frozen run configuration; TOML presets; ``--set a.b=c`` overrides; strict keys and values.
 
 Composition order (later wins): dataclass defaults <- ``configs/env/<env>.toml`` <-
-``configs/algo/<algo>.toml`` <- ``configs/tuned/<env>-<algo>.toml`` <- ``--config FILE`` <- ``--set``.
+``configs/algo/<algo>.toml`` <- the env preset's ``[tuned.<algo>]`` table <- ``--config FILE`` <- ``--set``.
 Every field carries its help text in ``metadata["help"]``; ``describe()`` renders them for ``--help``.
 """
 
@@ -12,28 +12,19 @@ import difflib
 import importlib.resources
 import json
 import math
+import os
 import re
 import tomllib
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, get_origin, get_type_hints
 
+from .algos.base import LearnerConfig
+from .algos.sac import SACConfig
 from .envs import PHYSICS_PRESETS, Physics
+from .schema import ConfigError, _f, choices_of
 
-
-class ConfigError(ValueError):
-    """A bad key or value in a configuration; the message names it and what is valid."""
-
-
-def _f(default: Any, help: str, choices: tuple | None = None, minimum: float | None = None, **kw: Any):
-    """A config field with its help text and checks. ``minimum``/``maximum``: bounds; ``choices``;
-    ``nonfinite``: the non-finite values that mean something in a float field (e.g. ``("inf",)`` =
-    no clip), named in its help; any other NaN/inf is refused. ``integral``: a float field that must
-    hold a whole number (a count kept as a float so that a sweep can vmap it). ``vmappable``: see
-    vmappable_keys."""
-    meta = {"help": help, "choices": choices, "minimum": minimum, **kw}
-    if isinstance(default, (dict, list, tuple)) and not isinstance(default, tuple):
-        return field(default_factory=lambda: type(default)(default), metadata=meta)
-    return field(default=default, metadata=meta)
+__all__ = ["ConfigError", "Config", "LearnerConfig", "_f", "resolve", "to_dict"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +43,14 @@ class EnvConfig:
         Physics(), "physics knobs (solver, iterations, ls_iterations, cone, disable_eulerdamp)"
     )
     task: dict = _f({}, "task-config overrides, e.g. env.task.ctrl_cost_weight=0.01 (validated by the task)")
+    normalize_obs: bool = _f(
+        False,
+        "learn and act on running-mean/std normalised observations (stats in the learner state, "
+        "checkpointed, used by evaluation and exported policies); off in the thesis presets",
+    )
+    normalize_obs_clip: float = _f(
+        10.0, "normalised observations are clipped to +-this (0 = no clip; env.normalize_obs)", minimum=0.0
+    )
 
 
 @dataclass(frozen=True)
@@ -119,118 +118,6 @@ class BufferConfig:
 
 
 @dataclass(frozen=True)
-class AlgoConfig:
-    """Learner hyper-parameters (thesis Table 3.1 defaults; each algo preset sets its own)."""
-
-    name: str = _f("sac", "learner (`mjxrl list` shows them)")
-    hidden_sizes: tuple = _f((256, 256), "hidden units per layer of every network (actor and critics)")
-    actor_lr: float = _f(3e-4, "Adam learning rate of the actor", minimum=0.0, vmappable=True)
-    critic_lr: float = _f(3e-4, "Adam learning rate of the critics", minimum=0.0, vmappable=True)
-    alpha_lr: float = _f(3e-4, "Adam learning rate of log(alpha) (SAC)", minimum=0.0, vmappable=True)
-    gamma: float = _f(0.99, "discount factor", minimum=0.0, maximum=1.0, vmappable=True)
-    tau: float = _f(
-        0.005,
-        "Polyak step of target networks (1 - rho in the thesis)",
-        minimum=0.0,
-        maximum=1.0,
-        vmappable=True,
-    )
-    num_critics: int = _f(2, "Q networks N (an ensemble axis; SAC/TD3: 2, AQE/REDQ: 10, TQC: 5)", minimum=1)
-    critic_heads: int = _f(
-        1, "heads h per critic sharing its hidden layers (AQE: 2; TQC: atoms, 25)", minimum=1
-    )
-    critic_hidden_sizes: tuple = _f(
-        (), "critic hidden units per layer (empty = algo.hidden_sizes; TQC: 512x3)"
-    )
-    critic_action_layer: int = _f(
-        0,
-        "critic hidden layer whose input gets the action: 0 = the input layer, with the observation; "
-        "1 = the second layer, after the observation's first layer (the DDPG of the BCQ/TD3 authors)",
-        minimum=0,
-    )
-    target_reduction: str = _f(
-        "min",
-        "how the N*h target estimates become the target: min (clipped double Q), keep_k (AQE: mean of "
-        "the K lowest), median, remove_minmax, redq (min over a random M of N), tqc (drop the top atoms)",
-        choices=("min", "keep_k", "median", "remove_minmax", "redq", "tqc"),
-    )
-    keep_k: float = _f(
-        16.0,
-        "AQE: K, the number of lowest of the N*h estimates averaged (Table 4.10); a whole number",
-        minimum=1.0,
-        vmappable=True,
-        integral=True,  # a float only so that a sweep can vmap it; 2.5 would silently act as 3
-    )
-    redq_m: int = _f(2, "REDQ: M, the random subset size per update", minimum=1, vmappable=True)
-    tqc_drop: int = _f(
-        2, "TQC: atoms d dropped per critic from the top of the pooled target (Table 4.10)", minimum=0
-    )
-    target_update: str = _f(
-        "actor_step",
-        "when targets move: on actor-update steps (TD3's rule) or after every critic update (AQE/REDQ)",
-        choices=("actor_step", "every_update"),
-    )
-    utd_ratio: int = _f(1, "gradient updates per collected transition, per seed", minimum=1)
-    policy_delay: int = _f(1, "actor (and target) update every this many critic updates (TD3: 2)", minimum=1)
-    warmup_steps: int = _f(10_000, "env steps of uniform-random actions before the policy acts", minimum=0)
-    update_after: int = _f(1_000, "env steps collected before the first gradient update", minimum=1)
-    actor_q: str = _f("min", "critic reduction the actor maximises", choices=("first", "min", "mean"))
-    # SAC (stochastic tanh-Gaussian actor).
-    init_alpha: float = _f(1.0, "SAC: initial temperature alpha", minimum=0.0, vmappable=True)
-    target_entropy: float = _f(
-        float("nan"), "SAC: entropy target (nan = -dim(A))", vmappable=True, nonfinite=("nan",)
-    )
-    # Deterministic-actor family (DDPG, TD3, TD3+, SOP, SOP_IG, SAC without entropy).
-    squash: str = _f(
-        "tanh",
-        "deterministic actors: 'tanh' = M tanh(mu + eps) (SOP); 'tanh_net' = clip(M tanh(mu) + M eps) "
-        "(DDPG/TD3); 'none' = clip(p + M eps) with inverting gradients (SOP_IG)",
-        choices=("tanh", "tanh_net", "none"),
-    )
-    explore_sigma: float = _f(
-        0.29,
-        "std of the exploration noise eps (pre-tanh units for squash=tanh, else times M)",
-        minimum=0.0,
-        vmappable=True,
-    )
-    target_sigma: float = _f(
-        0.29, "std of the target-policy smoothing noise (0 = none)", minimum=0.0, vmappable=True
-    )
-    target_noise_clip: float = _f(
-        float("inf"),
-        "clip of the target smoothing noise (TD3: 0.5; inf = no clip)",
-        minimum=0.0,
-        vmappable=True,
-        nonfinite=("inf",),
-    )
-    target_policy: bool = _f(False, "use a Polyak-averaged target actor in the critic target (DDPG/TD3)")
-    normalize_output: bool = _f(False, "SOP output normalisation: mu <- mu / G when G = mean|mu| > 1")
-    normalize_beta: float = _f(
-        1.0,
-        "SOP normalisation cap beta: mu <- mu / max(G / beta, 1), G = mean|mu| (1 = the thesis, "
-        "section 3.3.1; 1.2 with explore_sigma = target_sigma = 0.3 = the authors' 2019 code, "
-        "docs/algorithms/sop.md)",
-        minimum=1e-6,
-    )
-    inverting_gradients: bool = _f(False, "SOP_IG: bound the actor by inverting gradients (eq. 3.2)")
-    actor_loss_noise: bool = _f(
-        False, "actor loss on the noisy action M tanh(mu + eps) instead of M tanh(mu) (SAC without entropy)"
-    )
-    weight_init: str = _f(
-        "xavier_uniform",
-        "dense-layer weights: xavier_uniform (thesis authors' SOP/SAC code) or torch_default (TD3 authors')",
-        choices=("xavier_uniform", "torch_default"),
-    )
-    grad_clip_norm: float = _f(0.0, "clip every gradient to this global norm (0 = no clipping)", minimum=0.0)
-    critic_weight_decay: float = _f(
-        0.0,
-        "L2 penalty added to the critics' gradients before Adam, as PyTorch's Adam(weight_decay=...) "
-        "(BCQ's DDPG: 1e-2)",
-        minimum=0.0,
-    )
-
-
-@dataclass(frozen=True)
 class TrainConfig:
     """Run length, evaluation and logging."""
 
@@ -258,6 +145,16 @@ class TrainConfig:
         minimum=0,
     )
     tensorboard: bool = _f(False, "also write TensorBoard events (needs tensorboardX)")
+    wandb: str = _f(
+        "",
+        "also log to Weights & Biases, this project (needs wandb: pip install 'mjxrl[wandb]'); "
+        "empty = off; the run's files are written either way",
+    )
+    wandb_mode: str = _f(
+        "online",
+        "W&B mode: online, or offline (no network; `wandb sync RUN_DIR/wandb/offline-run-*` later)",
+        choices=("online", "offline"),
+    )
     devices: int = _f(
         0,
         "devices to shard the seed (x sweep point) axis over; 0 = the most local devices that divide "
@@ -285,16 +182,61 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class Config:
-    """A whole run."""
+    """A whole run: ``Config.from_preset(env=..., algo=..., ...)`` builds one as ``mjxrl train`` does."""
 
     env: EnvConfig = _f(EnvConfig(), "environment")
-    algo: AlgoConfig = _f(AlgoConfig(), "learner")
+    algo: LearnerConfig = _f(SACConfig(), "learner: the config of the algo preset's learner (by algo.name)")
     buffer: BufferConfig = _f(BufferConfig(), "replay buffer")
     train: TrainConfig = _f(TrainConfig(), "run length, evaluation, logging")
 
+    @classmethod
+    def from_preset(
+        cls,
+        env: str | None = None,
+        algo: str | None = None,
+        *,
+        files: Sequence[str] = (),
+        overrides: dict[str, Any] | None = None,
+    ) -> Config:
+        """The resolved config of ``mjxrl train --env env --algo algo`` (presets, then ``files`` as
+        ``--config``), with ``overrides`` on top as ``--set`` would put them: dotted keys
+        (``{"train.num_seeds": 4}``) or section dicts (``{"algo": {"tau": 0.01}}``), values as Python
+        values. Validated; ConfigError names what is wrong and what is valid."""
+        return resolve(env, algo, files=list(files), extra=_overrides(overrides))
+
+    @classmethod
+    def from_toml(cls, path: str, env: str | None = None, algo: str | None = None) -> Config:
+        """The config of a TOML file (as ``--config path``; its ``env.name``/``algo.name`` unless given)."""
+        return cls.from_preset(env, algo, files=[path])
+
+    @classmethod
+    def from_json(cls, path: str) -> Config:
+        """The config a run wrote (``RUN_DIR/config.json``, or the directory itself)."""
+        if os.path.isdir(path):
+            path = os.path.join(path, "config.json")
+        try:
+            with open(path) as f:
+                raw = json.load(f)
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{path}: cannot read a config ({e})") from None
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{path}: not an mjxrl config (expected a JSON object)")
+        return resolve(extra=raw)
+
+    def replace(self, overrides: dict[str, Any]) -> Config:
+        """This config with ``overrides`` (as in ``from_preset``) on top, validated again; its other
+        values stay as they are: ``cfg.replace({"algo.tau": 0.01})``."""
+        return resolve(extra=merge(to_dict(self), _overrides(overrides)))
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_dict(self)
+
+    def to_json(self) -> str:
+        return to_json(self)
+
 
 def _hints(cls: type) -> dict[str, Any]:
-    return get_type_hints(cls, globalns={**globals(), "Physics": Physics})
+    return get_type_hints(cls)  # (each class's own module resolves its annotations)
 
 
 def _coerce(value: Any, typ: Any, where: str) -> Any:
@@ -338,17 +280,108 @@ def _coerce(value: Any, typ: Any, where: str) -> Any:
     return value
 
 
+def learner_classes() -> dict[str, type]:
+    """Every registered learner's config dataclass, by learner name (``mjxrl.algos``)."""
+    from . import algos
+
+    return {name: learner.config_cls for name, learner in sorted(algos.learners().items())}
+
+
+def _section_classes(typ: type) -> list[type]:
+    """The dataclasses a section of type ``typ`` can hold: the algo section any learner's config."""
+    return list(learner_classes().values()) if typ is LearnerConfig else [typ]
+
+
+def _section_class(typ: type, raw: dict[str, Any]) -> type:
+    """The dataclass of a section: for ``algo``, the config of the learner its preset names."""
+    if typ is not LearnerConfig:
+        return typ
+    from . import algos
+
+    try:
+        return algos.learner_of(raw.get("name", LearnerConfig.name)).config_cls
+    except ValueError as e:
+        raise ConfigError(f"algo.name: {e}") from None
+
+
+def _field_names(cls: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
 def _sections_with(name: str) -> list[str]:
     """The top-level sections (env, algo, buffer, train) that have a field ``name``."""
     return [
         section
         for section, typ in _hints(Config).items()
-        if dataclasses.is_dataclass(typ) and name in {f.name for f in dataclasses.fields(typ)}
+        if dataclasses.is_dataclass(typ) and any(name in _field_names(c) for c in _section_classes(typ))
     ]
+
+
+def _same(value: Any, default: Any) -> bool:
+    """Whether a raw (TOML/JSON) ``value`` is the field default ``default`` (NaN equals NaN)."""
+    try:
+        if isinstance(default, float) and not isinstance(value, bool):
+            v = float(value)
+            return v == default or (math.isnan(v) and math.isnan(default))
+        if isinstance(default, tuple):
+            return tuple(value) == default
+    except (TypeError, ValueError):
+        return False
+    return value == default
+
+
+def _drop_other_learners_defaults(cls: type, raw: dict[str, Any], prefix: str) -> dict[str, Any]:
+    """``raw`` without the fields of OTHER learners' configs that hold those learners' defaults.
+
+    Run directories written before every learner had its own config dataclass hold one union of
+    all learners' fields (``config.json``, checkpoints); those fields had no effect on this
+    learner, so they are dropped. Setting one to another value is an error that names its learner.
+    """
+    mine, out = _field_names(cls), {}
+    for key, value in raw.items():
+        owners = [c for c in learner_classes().values() if key not in mine and key in _field_names(c)]
+        if not owners:
+            out[key] = value
+            continue
+        default = next(f for f in dataclasses.fields(owners[0]) if f.name == key).default
+        if _same(value, default):
+            continue
+        raise ConfigError(
+            f"{prefix}{key}={value!r} is a field of the {', '.join(c.learner for c in owners)} learner(s); "
+            f"{prefix}name={raw.get('name', cls.name)!r} is a preset of the {cls.learner} learner, which has "
+            f"no such field (valid: {', '.join(sorted(mine))})"
+        )
+    return out
+
+
+def without_other_learners_defaults(raw: dict[str, Any]) -> dict[str, Any]:
+    """A whole raw config dict (e.g. an earlier version's ``config.json``) without the algo fields
+    of other learners that hold those learners' defaults (what ``resolve`` drops too); any other
+    value is kept, so that comparing it with a resolved config still shows it."""
+    algo = raw.get("algo")
+    if not isinstance(algo, dict):
+        return raw
+    try:
+        cls = _section_class(LearnerConfig, algo)
+    except ConfigError:
+        return raw
+    mine, kept = _field_names(cls), {}
+    for key, value in algo.items():
+        owners = [c for c in learner_classes().values() if key not in mine and key in _field_names(c)]
+        default = (
+            next((f.default for f in dataclasses.fields(owners[0]) if f.name == key), None)
+            if owners
+            else None
+        )
+        if not owners or not _same(value, default):
+            kept[key] = value
+    return {**raw, "algo": kept}
 
 
 def _build(cls: type, raw: dict[str, Any], prefix: str) -> Any:
     """Build dataclass ``cls`` from a nested dict, strictly (unknown keys and bad values raise)."""
+    if issubclass(cls, LearnerConfig):
+        raw = _drop_other_learners_defaults(cls, raw, prefix)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(raw) - set(fields))
     if unknown:
@@ -368,15 +401,16 @@ def _build(cls: type, raw: dict[str, Any], prefix: str) -> Any:
         if dataclasses.is_dataclass(typ):
             if not isinstance(value, dict):
                 raise ConfigError(f"{where} is a section; set its fields, e.g. {where}.<field>=...")
-            kwargs[name] = _build(typ, value, f"{where}.")
+            kwargs[name] = _build(_section_class(typ, value), value, f"{where}.")
             continue
         if typ is dict and name == "task":  # free-form: validated by the task when built
             kwargs[name] = _coerce(value, dict, where)
             continue
         value = _coerce(value, typ, where)
         meta = fields[name].metadata
-        if meta.get("choices") and value not in meta["choices"]:
-            raise ConfigError(f"{where}={value!r}; valid: {', '.join(map(str, meta['choices']))}")
+        choices = choices_of(meta)
+        if choices and value not in choices:
+            raise ConfigError(f"{where}={value!r}; valid: {', '.join(map(str, choices))}")
         if isinstance(value, float) and not math.isfinite(value):
             allowed = meta.get("nonfinite", ())
             if str(value) not in allowed:
@@ -403,6 +437,27 @@ def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for k, v in over.items():
         out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _dotted(key: str, value: Any) -> dict[str, Any]:
+    """``("train.num_seeds", 4)`` -> ``{"train": {"num_seeds": 4}}`` (the value as given, not parsed)."""
+    parts = key.split(".")
+    if not all(parts):
+        raise ConfigError(f"override key {key!r}: expected section.field, e.g. train.num_seeds")
+    out: dict[str, Any] = value
+    for part in reversed(parts):
+        out = {part: out}
+    return out
+
+
+def _overrides(overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """``{"train.num_seeds": 4, "algo": {"tau": 0.01}}`` as one nested dict."""
+    if overrides is not None and not isinstance(overrides, dict):
+        raise ConfigError(f"overrides={overrides!r}: give a dict, e.g. {{'train.num_seeds': 4}}")
+    out: dict[str, Any] = {}
+    for key, value in (overrides or {}).items():
+        out = merge(out, _dotted(str(key), value))
     return out
 
 
@@ -437,6 +492,7 @@ def _preset(kind: str, name: str) -> dict[str, Any]:
     if not res.is_file():
         return {}
     raw = tomllib.loads(res.read_text())
+    raw.pop("learner", None)  # an algo preset's learner: read by mjxrl.algos.learner_of
     parent = raw.pop("extends", None)
     return merge(_preset(kind, parent), raw) if parent else raw
 
@@ -484,7 +540,7 @@ def resolve(
 ) -> Config:
     """Compose presets, files and overrides into a validated ``Config``."""
     from . import algos
-    from .envs import list_envs
+    from .envs import env_class
 
     user: dict[str, Any] = {}
     for path in files or []:
@@ -499,13 +555,17 @@ def resolve(
                 f"{name}={user[name]!r}: {name} is a section; set its fields, e.g. {name}.<field>=...{flag}"
             )
     env = env or user.get("env", {}).get("name") or EnvConfig.name
-    algo = algo or user.get("algo", {}).get("name") or AlgoConfig.name
-    if env not in list_envs():
-        raise ConfigError(f"unknown env {env!r}; valid: {', '.join(list_envs())}")
+    algo = algo or user.get("algo", {}).get("name") or LearnerConfig.name
+    try:  # a built-in, registered (envs.register, MJXRL_ENV_MODULES), brax:NAME or playground:NAME env
+        env_cls = env_class(env)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     if algo not in algos.list_algos():
         raise ConfigError(f"unknown algo {algo!r}; valid: {', '.join(algos.list_algos())}")
     raw: dict[str, Any] = {}
-    for layer in (_preset("env", env), _preset("algo", algo), _preset("tuned", f"{env}-{algo}"), user):
+    env_preset = _preset("env", env)
+    tuned = env_preset.pop("tuned", {}).get(algo, {})  # the env's [tuned.ALGO] table, for this algo only
+    for layer in (env_preset, _preset("algo", algo), tuned, user):
         raw = merge(raw, layer)
     raw = merge(raw, {"env": {"name": env}, "algo": {"name": algo}})
     env_raw = raw.get("env", {})
@@ -515,6 +575,11 @@ def resolve(
     env_raw["physics"] = merge(PHYSICS_PRESETS[preset], env_raw.get("physics", {}))
     raw["env"] = env_raw
     cfg = _build(Config, raw, "")
+    if not getattr(env_cls, "takes_physics", True) and cfg.env.physics != Physics():
+        raise ConfigError(
+            f"env {env!r} takes no env.physics knobs or env.physics_preset (they configure mjxrl's own MJX "
+            "tasks); set its own options with env.task.KEY=VALUE"
+        )
     validate(cfg)
     return cfg
 
@@ -553,38 +618,7 @@ def validate(cfg: Config) -> None:
             f"env.num_envs={cfg.env.num_envs} exceeds buffer.capacity={cfg.buffer.capacity}: one step's "
             "transitions must fit in the buffer"
         )
-    if cfg.algo.inverting_gradients and cfg.algo.squash != "none":
-        raise ConfigError("algo.inverting_gradients=true needs algo.squash='none' (SOP_IG has no tanh)")
-    a = cfg.algo
-    estimates = a.num_critics * a.critic_heads
-    if a.target_reduction == "keep_k" and a.keep_k > estimates:
-        raise ConfigError(
-            f"algo.keep_k={a.keep_k:g} exceeds the N*h = {a.num_critics}*{a.critic_heads} = {estimates} "
-            "target estimates; valid: 1 <= keep_k <= N*h"
-        )
-    if a.target_reduction == "redq" and a.redq_m > a.num_critics:
-        raise ConfigError(f"algo.redq_m={a.redq_m} exceeds algo.num_critics={a.num_critics}; valid: 1..N")
-    if a.target_reduction == "remove_minmax" and estimates < 3:
-        raise ConfigError(f"algo.target_reduction='remove_minmax' needs N*h >= 3 estimates (got {estimates})")
-    if a.target_reduction == "tqc":
-        if a.critic_heads < 2:
-            raise ConfigError(
-                "algo.target_reduction='tqc' needs algo.critic_heads >= 2 (the atoms per critic)"
-            )
-        if a.tqc_drop >= a.critic_heads:
-            raise ConfigError(
-                f"algo.tqc_drop={a.tqc_drop} must be < algo.critic_heads={a.critic_heads} (atoms per critic)"
-            )
-    if len(cfg.algo.hidden_sizes) < 1 or min(cfg.algo.hidden_sizes) < 1:
-        raise ConfigError(
-            f"algo.hidden_sizes={cfg.algo.hidden_sizes} must be a non-empty list of positive ints"
-        )
-    critic_layers = len(a.critic_hidden_sizes or a.hidden_sizes)
-    if a.critic_action_layer >= critic_layers:
-        raise ConfigError(
-            f"algo.critic_action_layer={a.critic_action_layer} but the critic has {critic_layers} hidden "
-            f"layers; valid: 0..{critic_layers - 1}"
-        )
+    cfg.algo.check()  # the learner's own cross-field checks (and its target reduction's)
 
 
 def short_run_warnings(cfg: Config) -> list[str]:
@@ -717,18 +751,39 @@ def describe(cls: type = Config, prefix: str = "") -> list[tuple[str, str, str]]
     for f in dataclasses.fields(cls):
         typ = hints[f.name]
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if typ is LearnerConfig:
+            rows += _describe_learners(f"{prefix}{f.name}.")
+            continue
         if dataclasses.is_dataclass(typ):
             rows += describe(typ, f"{prefix}{f.name}.")
             continue
         help_text = f.metadata.get("help", "")
         if not help_text and cls is Physics:
             help_text = _PHYSICS_HELP.get(f.name, "")
-        if f.metadata.get("choices"):
-            help_text += f" [{'|'.join(map(str, f.metadata['choices']))}]"
+        if choices_of(f.metadata):
+            help_text += f" [{'|'.join(map(str, choices_of(f.metadata)))}]"
         if f.metadata.get("vmappable"):
             help_text += " (vmappable: a sweep over it runs in one program)"
         rows.append((f"{prefix}{f.name}", repr(default), help_text))
     return rows
+
+
+def _describe_learners(prefix: str) -> list[tuple[str, str, str]]:
+    """The algo section's rows: every learner's fields, once each; a field that not every learner
+    has says whose it is (``mjxrl list`` shows each algo preset's learner)."""
+    classes = learner_classes()
+    rows: dict[str, tuple[str, str, str]] = {}
+    owners: dict[str, list[str]] = {}
+    for name, cls in classes.items():
+        for row in describe(cls, prefix):
+            rows.setdefault(row[0], row)
+            owners.setdefault(row[0], []).append(name)
+    out = []
+    for key, (k, default, text) in rows.items():
+        if len(owners[key]) < len(classes):
+            text += f" (learner {', '.join(owners[key])} only)"
+        out.append((k, default, text))
+    return out
 
 
 def vmappable_keys(cls: type = Config, prefix: str = "") -> frozenset[str]:
@@ -742,7 +797,8 @@ def vmappable_keys(cls: type = Config, prefix: str = "") -> frozenset[str]:
     hints = _hints(cls)
     for f in dataclasses.fields(cls):
         if dataclasses.is_dataclass(hints[f.name]):
-            keys |= vmappable_keys(hints[f.name], f"{prefix}{f.name}.")
+            for section_cls in _section_classes(hints[f.name]):  # (algo: every learner's)
+                keys |= vmappable_keys(section_cls, f"{prefix}{f.name}.")
         elif f.metadata.get("vmappable"):
             keys.add(f"{prefix}{f.name}")
     return frozenset(keys)

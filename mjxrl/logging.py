@@ -1,4 +1,8 @@
-"""Host-side sinks: run directory files (config.json, eval.csv, train.csv), progress, TensorBoard."""
+"""Host-side sinks: run directory files (config.json, eval.csv, train.csv), progress, TensorBoard.
+
+``RunWriter`` writes the files of every kind of run (``mjxrl train``, ``sweep``, ``offline``); a
+``Layout`` names the columns that differ between them.
+"""
 
 from __future__ import annotations
 
@@ -9,11 +13,11 @@ import os
 import shutil
 import sys
 import time
-from typing import Any, TextIO
+from typing import Any, NamedTuple, TextIO
 
 import numpy as np
 
-from .config import Config, to_json
+from .config import Config, to_dict, to_json
 
 EVAL_COLUMNS = [
     "seed",
@@ -189,32 +193,63 @@ def undo_overwrite(path: str) -> bool:
     return True
 
 
+class Layout(NamedTuple):
+    """The columns of a run's eval.csv and train.csv beside each entry's labels (seed, sweep point ...).
+
+    eval.csv: labels, ``at``, ``eval_stats``, wall_time_s; train.csv: labels, ``at``, the chunk
+    summary's metrics (sorted), ``rate``, wall_time_s.
+    """
+
+    at: tuple[str, ...]  # where in the run a row is (online: env steps per seed)
+    eval_stats: tuple[str, ...]  # statistics of an evaluation's returns/lengths, and its own columns
+    rate: str  # train.csv's throughput column (over all entries)
+
+
+#: ``mjxrl train`` and ``mjxrl sweep`` runs.
+ONLINE_LAYOUT = Layout(("env_steps",), tuple(EVAL_COLUMNS[2:-1]), "env_steps_per_s")
+#: ``mjxrl offline`` runs: no env steps and no critic to diagnose, the x axis in epochs (and updates).
+OFFLINE_LAYOUT = Layout(("epoch", "updates"), tuple(EVAL_COLUMNS[2:7]), "updates_per_s")
+
+
 class RunWriter:
-    """Writes a run's files as rows arrive (flushed each time, so a killed run keeps its rows)."""
+    """Writes a run's files as rows arrive (flushed each time, so a killed run keeps its rows): online
+    runs, sweeps and offline runs alike (``layout``)."""
 
     def __init__(
         self,
         out_dir: str,
-        cfg: Config,
+        cfg: Config | None = None,
         tensorboard: bool = False,
         resume_at: int | None = None,
         labels: list[dict[str, Any]] | None = None,
         append: bool = False,
+        *,
+        config: dict[str, Any] | None = None,
+        layout: Layout = ONLINE_LAYOUT,
+        wandb: str = "",
+        wandb_mode: str = "online",
     ):
-        """``resume_at``: continue a run whose checkpoint is at that env step: rows written after it
+        """``cfg``: the run's config (config.json; its seeds are the default labels); or ``config``, a
+        JSON-able dict written instead (an offline run's).
+
+        ``resume_at``: continue a run whose checkpoint is at that env step: rows written after it
         (by the killed process) are dropped, earlier rows are kept, new rows are appended.
 
         ``labels``: the leading columns of each vmapped entry's rows (default ``{"seed": s}`` per
         seed; a sweep adds its point index and swept values). ``append``: add rows to the files a
-        previous writer of the same directory made (a sweep's next program)."""
+        previous writer of the same directory made (a sweep's next program). ``wandb``: a W&B project
+        to log the rows to as well (``mjxrl.tracking``; ``wandb_mode`` online or offline)."""
         self.out_dir = out_dir
         self.start = time.time()
+        self.layout = layout
         self.labels = labels or [{"seed": cfg.train.seed + i} for i in range(cfg.train.num_seeds)]
         self.label_cols = list(self.labels[0])
-        self.eval_cols = [*self.label_cols, *EVAL_COLUMNS[1:]]
+        self.eval_cols = [*self.label_cols, *layout.at, *layout.eval_stats, "wall_time_s"]
         if not append:
             with open(os.path.join(out_dir, "config.json"), "w") as f:
-                f.write(to_json(cfg) + "\n")
+                f.write(
+                    (to_json(cfg) if cfg is not None else json.dumps(config, indent=2, sort_keys=True)) + "\n"
+                )
         eval_path = os.path.join(out_dir, "eval.csv")
         train_path = os.path.join(out_dir, "train.csv")
         self._train: TextIO | None = None
@@ -226,8 +261,8 @@ class RunWriter:
             self._eval_csv.writerow(self.eval_cols)
         else:
             if resume_at is not None:
-                _, wall = _truncate(eval_path, resume_at)
-                cols, train_wall = _truncate(train_path, resume_at)
+                _, wall = _truncate(eval_path, resume_at, layout.at[0])
+                cols, train_wall = _truncate(train_path, resume_at, layout.at[0])
                 self.start -= max(wall, train_wall)  # wall_time_s continues where the run stopped
             else:
                 cols = _header(train_path)
@@ -247,55 +282,94 @@ class RunWriter:
                 ) from None
             names = ["_".join(f"{k}{v}" for k, v in lab.items()) for lab in self.labels]
             self._tb = [SummaryWriter(os.path.join(out_dir, "tb", n)) for n in names]
+        self._wandb = None
+        if wandb:
+            from .tracking import TrackingError, WandbTracker
 
-    def train_row(self, env_steps: int, row: dict[str, np.ndarray], steps_per_second: float) -> None:
-        """One train.csv row per entry from a chunk summary (arrays with a leading entry axis)."""
+            try:
+                tracked = to_dict(cfg) if cfg is not None else config
+                self._wandb = WandbTracker(
+                    out_dir, wandb, tracked, self.labels, wandb_mode, resume=resume_at is not None
+                )
+            except TrackingError as e:
+                raise OutputDirError(str(e)) from None
+
+    def _at(self, at: Any) -> tuple:
+        """``at`` (env steps, or a tuple with one value per ``layout.at`` column) as a tuple."""
+        return tuple(at) if isinstance(at, (tuple, list)) else (at,)
+
+    def train_row(self, at: Any, row: dict[str, np.ndarray], rate: float) -> None:
+        """One train.csv row per entry from a chunk summary (arrays with a leading entry axis); ``at``:
+        the run's env steps (online), or one value per ``layout.at`` column; ``rate``: throughput."""
+        at = self._at(at)
         if self._train is None:
-            self._train_cols = [*self.label_cols, "env_steps", *sorted(row), "env_steps_per_s", "wall_time_s"]
+            self._train_cols = [
+                *self.label_cols,
+                *self.layout.at,
+                *sorted(row),
+                self.layout.rate,
+                "wall_time_s",
+            ]
             self._train = open(os.path.join(self.out_dir, "train.csv"), "w", newline="")
             self._train_csv = csv.writer(self._train)
             self._train_csv.writerow(self._train_cols)
         wall = time.time() - self.start
-        metric_cols = self._train_cols[len(self.label_cols) + 1 : -2]
+        metric_cols = self._train_cols[len(self.label_cols) + len(at) : -2]
+        at_values = [_fmt(v) if isinstance(v, float) else v for v in at]
         nan = np.full(len(self.labels), np.nan)
         for i, label in enumerate(self.labels):
             values = [_fmt(np.asarray(row.get(k, nan))[i]) for k in metric_cols]
-            self._train_csv.writerow(
-                [*label.values(), env_steps, *values, f"{steps_per_second:.1f}", f"{wall:.1f}"]
-            )
+            self._train_csv.writerow([*label.values(), *at_values, *values, f"{rate:.1f}", f"{wall:.1f}"])
             if self._tb:
                 for k in row:
                     v = float(np.asarray(row[k])[i])
                     if math.isfinite(v):
-                        self._tb[i].add_scalar(f"train/{k}", v, env_steps)
+                        self._tb[i].add_scalar(f"train/{k}", v, at[-1])
         self._train.flush()
+        if self._wandb:
+            self._wandb.log_train(at[-1], row, rate, self.layout.rate)
 
-    def eval_row(self, env_steps: int, result: dict[str, np.ndarray]) -> list[dict[str, float]]:
-        """eval.csv rows (one per seed) from returns/lengths [S, E]; returns them as dicts."""
+    def eval_row(self, at: Any, result: dict[str, np.ndarray]) -> list[dict[str, float]]:
+        """eval.csv rows (one per entry) from returns/lengths [S, E] (and the result's own
+        ``layout.eval_stats`` columns, e.g. q_bias_mean [S]); returns them as dicts."""
+        at = self._at(at)
         wall = time.time() - self.start
         rows = []
         for i, label in enumerate(self.labels):
             ret = np.asarray(result["returns"][i], np.float64)
             length = np.asarray(result["lengths"][i], np.float64)
-            r = {
-                **label,
-                "env_steps": env_steps,
+            stats = {
                 "return_mean": ret.mean(),
                 "return_std": ret.std(),
                 "return_min": ret.min(),
                 "return_max": ret.max(),
                 "length_mean": length.mean(),
-                "q_bias_mean": float(np.asarray(result["q_bias_mean"])[i]),
-                "q_bias_std": float(np.asarray(result["q_bias_std"])[i]),
+            }
+            r = {
+                **label,
+                **dict(zip(self.layout.at, at)),
+                **{
+                    k: stats[k] if k in stats else float(np.asarray(result[k])[i])
+                    for k in self.layout.eval_stats
+                },
                 "wall_time_s": wall,
             }
             rows.append(r)
             self._eval_csv.writerow([_fmt(r[c]) if isinstance(r[c], float) else r[c] for c in self.eval_cols])
             if self._tb:
                 for k in ("return_mean", "q_bias_mean", "q_bias_std"):
-                    self._tb[i].add_scalar(f"eval/{k}", r[k], env_steps)
+                    if k in r:
+                        self._tb[i].add_scalar(f"eval/{k}", r[k], at[-1])
         self._eval.flush()
+        if self._wandb:
+            self._wandb.log_eval(at[-1], rows, self.layout.eval_stats)
         return rows
+
+    def write_json(self, name: str, data: dict[str, Any]) -> None:
+        """``out_dir/name``: ``data`` as indented JSON (an offline run's score.json)."""
+        with open(os.path.join(self.out_dir, name), "w") as f:
+            json.dump(data, f, indent=2)
+            f.write("\n")
 
     def close(self) -> None:
         for f in (self._eval, self._train):
@@ -304,6 +378,9 @@ class RunWriter:
         for w in self._tb or []:
             w.close()
         self._tb = None  # (closing twice is harmless)
+        if self._wandb:
+            self._wandb.close()
+            self._wandb = None
 
 
 def _header(path: str) -> list[str]:
@@ -313,8 +390,8 @@ def _header(path: str) -> list[str]:
         return next(csv.reader(f), [])
 
 
-def _truncate(path: str, last_env_steps: int) -> tuple[list[str], float]:
-    """Keep the header and the rows with env_steps <= last_env_steps; (header, last wall_time_s)."""
+def _truncate(path: str, last_env_steps: int, column: str = "env_steps") -> tuple[list[str], float]:
+    """Keep the header and the rows with ``column`` <= last_env_steps; (header, last wall_time_s)."""
     if not os.path.exists(path):
         return [], 0.0
     with open(path, newline="") as f:
@@ -322,7 +399,7 @@ def _truncate(path: str, last_env_steps: int) -> tuple[list[str], float]:
     if not rows:
         return [], 0.0
     header, body = rows[0], rows[1:]
-    step_col, wall_col = header.index("env_steps"), header.index("wall_time_s")
+    step_col, wall_col = header.index(column), header.index("wall_time_s")
     kept = [r for r in body if len(r) == len(header) and int(r[step_col]) <= last_env_steps]
     tmp = path + ".tmp"
     with open(tmp, "w", newline="") as f:
@@ -384,7 +461,7 @@ class Progress:
             parts.append(f"{sps:,.0f} env-steps/s (all {self.num_seeds} seeds)")
         if self.last_eval:
             parts.append(self.last_eval)
-        parts.append(f"elapsed {_hms(elapsed)} ETA {_hms(eta)}")
+        parts.append(f"elapsed {hms(elapsed)} ETA {hms(eta)}")
         text = " | ".join(parts)
         end = "\n" if (force_newline or not self.tty) else "\r"
         self.stream.write(("\r" if self.tty else "") + text + end)
@@ -409,12 +486,13 @@ class Progress:
             ret = "no evaluation"
         return (
             f"mjxrl: done: {ret} (over {self.num_seeds} seed(s)) at {self.env_steps:,} env steps per "
-            f"seed | wall {_hms(elapsed)} | {rate:,.0f} env-steps/s (all seeds, compile included) | "
+            f"seed | wall {hms(elapsed)} | {rate:,.0f} env-steps/s (all seeds, compile included) | "
             f"{out} | look at it: mjxrl plot {shlex.quote(out)}"
         )
 
 
-def _hms(seconds: float) -> str:
+def hms(seconds: float) -> str:
+    """``seconds`` as ``H:MM:SS`` ("?" if not finite), for progress lines."""
     if not math.isfinite(seconds):
         return "?"
     s = int(seconds)

@@ -8,7 +8,7 @@
 2. ``rollout``: ``jit(vmap over episodes(scan over steps))`` of the raw task under the policy
    (trained, freshly initialised ``init`` parameters, or uniform ``random`` actions), keeping
    ``qpos``/``qvel`` of every step; an episode ends at termination, a non-finite state or the
-   time limit. Reset keys follow ``train.make_evaluate``, so an ``init``/trained rollout has the
+   time limit. Reset keys follow ``trainer.make_evaluate``, so an ``init``/trained rollout has the
    returns that evaluation would report for the same key.
 3. ``render_frames``: ``mujoco.Renderer`` on a headless OpenGL context: EGL first (GPU or Mesa),
    then OSMesa (CPU software rendering). ``MUJOCO_GL`` chooses one explicitly; with neither
@@ -57,7 +57,7 @@ def load_checkpoint(run_dir: str, cfg: Any, seed_index: int = 0) -> Any | None:
     import jax
 
     from . import checkpoint
-    from .train import compile_program, seed_keys
+    from .trainer import compile_program, seed_keys
 
     path = checkpoint.latest(run_dir)
     if path is None:
@@ -148,7 +148,7 @@ def rollout(
     import jax
     import jax.numpy as jnp
 
-    from .train import build
+    from .trainer import build
 
     if episodes < 1:
         raise RenderError(f"--episodes {episodes} must be >= 1")

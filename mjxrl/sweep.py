@@ -141,7 +141,7 @@ def transition_bytes(cfg: Config, obs_size: int, action_size: int) -> int:
 
 def buffer_bytes(cfg: Config, components: Any = None) -> int:
     """Estimated device bytes of one entry's replay buffer (``transition_bytes`` x capacity).
-    ``components``: ``train.build(cfg)`` if already built (else only the env is made)."""
+    ``components``: ``trainer.build(cfg)`` if already built (else only the env is made)."""
     if components is not None:
         env = components.env
     else:
@@ -155,7 +155,7 @@ def learner_bytes(cfg: Config, components: Any = None) -> int:
     """Device bytes of one entry's learner state (parameters, target networks, optimiser moments),
     from its shapes (``jax.eval_shape``: nothing is allocated or compiled), plus one more copy of the
     actor's and critics' parameters for the gradients of an update. ``components``: as above."""
-    from .train import build
+    from .trainer import build
 
     c = components if components is not None else build(cfg)
     obs = jax.ShapeDtypeStruct((c.env.observation_size,), np.float32)
@@ -169,7 +169,7 @@ def learner_bytes(cfg: Config, components: Any = None) -> int:
 def entry_bytes(cfg: Config, components: Any = None) -> int:
     """Estimated device bytes of one (point, seed) entry: its replay buffer (which dominates at thesis
     sizes) and its learner (``learner_bytes``: which dominates for very wide networks)."""
-    from .train import build
+    from .trainer import build
 
     c = components if components is not None else build(cfg)
     return buffer_bytes(cfg, c) + learner_bytes(cfg, c)
@@ -185,8 +185,8 @@ def check_fits(
     """Refuse (ConfigError, before anything is compiled or written) a run of ``cfg`` whose estimated
     device memory (``entry_bytes`` x seeds, the seeds spread over ``devices``) is more than
     ``memory_fraction`` of one device; the message gives the estimate, its parts and the field to
-    lower. Returns the estimate per device. ``components``: ``train.build(cfg)`` if already built."""
-    from .train import build
+    lower. Returns the estimate per device. ``components``: ``trainer.build(cfg)`` if already built."""
+    from .trainer import build
 
     c = components if components is not None else build(cfg)
     seeds = cfg.train.num_seeds
@@ -210,7 +210,7 @@ def check_fits(
 def _lower_hint(cfg: Config, buf: int | None = None, learner: int | None = None) -> str:
     """What to lower when an entry does not fit: the larger of its buffer and its learner."""
     if buf is None or learner is None:
-        from .train import build
+        from .trainer import build
 
         c = build(cfg)
         buf, learner = buffer_bytes(cfg, c), learner_bytes(cfg, c)
@@ -569,7 +569,7 @@ def run_sweep(
     """
     from . import checkpoint
     from .logging import RunWriter
-    from .train import compile_program, run
+    from .trainer import compile_program, run
 
     eval_path = os.path.join(out, "eval.csv")
     if resume:

@@ -16,7 +16,8 @@ import time
 import jax
 import numpy as np
 
-from mjxrl import config, train
+from mjxrl import config
+from mjxrl import trainer as train
 
 LOG = 500
 SEEDS = 2

@@ -9,7 +9,8 @@ import time
 
 import jax
 
-from mjxrl import config, train
+from mjxrl import config
+from mjxrl import trainer as train
 
 env_name, batch, preset, steps = sys.argv[1], int(sys.argv[2]), sys.argv[3], int(sys.argv[4])
 cfg = config.resolve(env_name, "sac", sets=[f"env.physics_preset={preset}"])

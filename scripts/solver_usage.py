@@ -51,7 +51,7 @@ def trained_policy(run_dir: str, env_name: str):
     """``obs [n, O] -> actions [n, A]``: the deterministic actor of seed 0 of ``run_dir``'s newest
     checkpoint."""
     from mjxrl.render import load_source
-    from mjxrl.train import build
+    from mjxrl.trainer import build
 
     cfg, learner = load_source(run_dir)
     if learner is None:

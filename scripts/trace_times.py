@@ -10,7 +10,8 @@ import time
 import jax
 import jax.numpy as jnp
 
-from mjxrl import config, train
+from mjxrl import config
+from mjxrl import trainer as train
 
 env_name, algo, seeds = sys.argv[1], sys.argv[2], int(sys.argv[3])
 sets = [f"train.num_seeds={seeds}", "env.physics_preset=fast", "buffer.capacity=100000"]

@@ -10,7 +10,7 @@ import numpy as np
 
 from mjxrl import checkpoint
 from mjxrl.config import ConfigError, resolve
-from mjxrl.train import compile_program, entry_mesh, run
+from mjxrl.trainer import compile_program, entry_mesh, run
 
 SETS = ["algo.hidden_sizes=[16,16]", "train.eval_episodes=2", "train.num_env_steps=1000", "train.num_seeds=4"]
 

@@ -25,7 +25,7 @@ TARGET_POLICY = {"ddpg", "td3", "td3plus"}  # the presets with a Polyak-averaged
 
 def _stochastic(name: str) -> bool:
     """Whether ``name`` runs SAC's tanh-Gaussian actor (else a deterministic DPG-family actor)."""
-    return algos.ALGOS[name] == "sac"
+    return algos.learner_of(name).name == "sac"
 
 
 # Tiny nets; a large tau and learning rates so that one step moves every parameter measurably;
@@ -35,9 +35,18 @@ SETS = [
     "algo.tau=0.25",
     "algo.actor_lr=0.01",
     "algo.critic_lr=0.01",
-    "algo.alpha_lr=0.01",
+    "algo.alpha_lr=0.01",  # (sac's own fields: dropped for the deterministic presets by sets_for)
     "algo.init_alpha=0.5",
 ]
+
+
+def sets_for(name: str, extra: tuple = ()) -> list[str]:
+    """SETS without the temperature fields where ``name``'s learner has none."""
+    sac_only = ("algo.alpha_lr", "algo.init_alpha")
+    own = SETS if _stochastic(name) else [s for s in SETS if not s.startswith(sac_only)]
+    return [*own, *extra]
+
+
 OBS, ACT, B = 4, 2, 32  # the point env: obs [4], actions [2] in [-1, 1]
 SPACE = ActionSpace(low=-jnp.ones(ACT), high=jnp.ones(ACT))
 # Asymmetric bounds (centre [-0.5, 1], half range M = [1.5, 2]) for the action-formula tests.
@@ -77,7 +86,7 @@ def _last_layer(actor_params, kernel_scale: float, bias=None):
 @functools.cache
 def _built(name: str):
     """(cfg, algo, learner state, jitted update) for ``name`` on SPACE, shared by all tests."""
-    cfg = config.resolve("point", name, sets=SETS).algo
+    cfg = config.resolve("point", name, sets=sets_for(name)).algo
     algo = algos.make(cfg, SPACE)
     ls = algo.init(jax.random.PRNGKey(0), jnp.zeros(OBS), jnp.zeros(ACT))  # eager: cheaper than compiling
     # Targets start equal to the online nets; move them apart so that Polyak steps and "which
@@ -151,16 +160,16 @@ def test_registry_and_presets():
         if name in {"sac", "sac-noentropy", "sop", "sop-ig", *TARGET_POLICY}:
             assert cfg.target_policy == (name in TARGET_POLICY)
         assert (ls.actor_target is None) == (not cfg.target_policy)
-        # log_alpha (and its optimiser) exist only for SAC's stochastic actor
-        assert (ls.log_alpha is None) == (not _stochastic(name))
-        assert (ls.alpha_opt is None) == (not _stochastic(name))
+        # the temperature (log_alpha and its optimiser) exists only for SAC's stochastic actor
+        assert (ls.extra is None) == (not _stochastic(name))
+        assert type(cfg).learner == ("sac" if _stochastic(name) else "dpg")
     assert not _stochastic("sac-noentropy")
     assert _built("td3")[1].policy_delay == 2 and _built("td3plus")[1].policy_delay == 2
     assert _built("sop")[1].policy_delay == 1
-    assert _built("sac")[2].log_alpha.shape == ()
-    np.testing.assert_allclose(float(_built("sac")[2].log_alpha), np.log(0.5), rtol=1e-6)
+    assert _built("sac")[2].extra.log_alpha.shape == ()
+    np.testing.assert_allclose(float(_built("sac")[2].extra.log_alpha), np.log(0.5), rtol=1e-6)
     with pytest.raises(ValueError, match="valid"):
-        algos.make(_built("sop")[0].__class__(name="nope"), SPACE)
+        algos.learner_of("nope")
 
 
 def test_action_space_from_point_env():
@@ -206,14 +215,14 @@ def test_act_formula(name):
     g = np.mean(np.abs(mu), -1)
     assert 0.1 < np.mean(g > 1.0) < 0.95  # both regimes occur
     c, m = np.asarray(ASYM.center, np.float64), np.asarray(ASYM.half, np.float64)
-    mu_n = _normalize_np(mu) if cfg.normalize_output else mu
-    if cfg.squash == "none" and not _stochastic(name):
+    mu_n = _normalize_np(mu) if getattr(cfg, "normalize_output", False) else mu
+    if not _stochastic(name) and cfg.squash == "none":
         want = np.clip(mu_n, np.asarray(ASYM.low), np.asarray(ASYM.high))
     else:
         want = c + m * np.tanh(mu_n)
     got = np.asarray(act(ls._replace(actor=actor), obs))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
-    if cfg.normalize_output:
+    if getattr(cfg, "normalize_output", False):
         # the normalisation matters on the rows with G > 1
         unnormalized = c + m * np.tanh(mu)
         assert np.all(np.abs(got - unnormalized).max(-1)[g > 1.2] > 1e-3)
@@ -236,7 +245,7 @@ def test_explore_noise_scale(name):
     obs = jax.random.normal(jax.random.PRNGKey(5), (n, OBS))
     a, _ = explore(ls_c, obs, jax.random.PRNGKey(6))
     x = (np.asarray(a, np.float64) - c) / m  # in [-1, 1]
-    if cfg.squash == "tanh" or _stochastic(name):
+    if _stochastic(name) or cfg.squash == "tanh":
         eps = np.arctanh(np.clip(x, -1 + 1e-7, 1 - 1e-7))
     else:
         eps = x[np.all(np.abs(x) < 1 - 1e-6, axis=-1)]  # drop the (rare) clipped rows
@@ -298,7 +307,7 @@ def test_critic_only_step_freezes_actor_and_targets(name):
     _, (new, metrics, _) = _stepped(name)
     assert not _leaves_equal(new.critic, ls.critic)
     assert not _leaves_equal(new.critic_opt, ls.critic_opt)
-    for part in ("actor", "actor_target", "critic_target", "actor_opt", "log_alpha", "alpha_opt"):
+    for part in ("actor", "actor_target", "critic_target", "actor_opt", "extra"):
         assert _leaves_equal(getattr(new, part), getattr(ls, part)), part
     assert float(metrics["actor_loss"]) == 0.0  # placeholder metrics on skipped actor steps
 
@@ -344,7 +353,7 @@ def _v_next(name, ls, next_obs, key, actor=None, critic=None, noise_clip=None):
         log_std = np.clip(np.asarray(out[1], np.float64), -20.0, 2.0)
         u = mu + np.exp(log_std) * z
         a_next = np.tanh(u)  # M = 1
-        entropy = np.exp(float(ls.log_alpha)) * _log_prob_np(u, mu, log_std)
+        entropy = np.exp(float(ls.extra.log_alpha)) * _log_prob_np(u, mu, log_std)
     else:
         mu = np.asarray(out, np.float64)
         mu = _normalize_np(mu) if cfg.normalize_output else mu
@@ -365,7 +374,7 @@ def _v_next(name, ls, next_obs, key, actor=None, critic=None, noise_clip=None):
 def _key_with_clipped_target_noise(cfg):
     """KEY if the target noise is unclipped; else, of 200 keys, the one whose target-smoothing noise
     exceeds TD3's clip the most over the batch (so that the clip visibly changes the target)."""
-    if not np.isfinite(cfg.target_noise_clip):
+    if not np.isfinite(getattr(cfg, "target_noise_clip", np.inf)):  # (sac: no target noise)
         return KEY
     keys = [jax.random.fold_in(KEY, i) for i in range(200)]
     z = np.stack([np.asarray(jax.random.normal(jax.random.split(k)[0], (B, ACT))) for k in keys])
@@ -397,7 +406,7 @@ def test_critic_target_truncation_vs_termination(name):
     if cfg.target_policy:
         v_online_actor = _v_next(name, ls, s1.batch.next_obs, key, actor=ls.actor)
         assert abs(gamma * v_online_actor.mean() - (y1 - y0)) > 1e-4
-    if np.isfinite(cfg.target_noise_clip):  # TD3's smoothing clip is in effect on this key
+    if np.isfinite(getattr(cfg, "target_noise_clip", np.inf)):  # TD3's smoothing clip in effect on this key
         v_unclipped = _v_next(name, ls, s1.batch.next_obs, key, noise_clip=np.inf)
         assert abs(gamma * v_unclipped.mean() - (y1 - y0)) > 1e-4
 
@@ -457,7 +466,8 @@ def _assert_actor_step(name, ls, sample):
     with the critics as updated in the same step (the critic step runs first)."""
     cfg, _, _, update = _built(name)
     new = update(ls, sample, KEY, jnp.asarray(True))[0]
-    grads = jax.grad(_actor_loss, argnums=1)(name, ls.actor, new.critic, sample.batch.obs, KEY, ls.log_alpha)
+    log_alpha = ls.extra.log_alpha if ls.extra is not None else None
+    grads = jax.grad(_actor_loss, argnums=1)(name, ls.actor, new.critic, sample.batch.obs, KEY, log_alpha)
     want = _adam_first_step(ls.actor, grads, cfg.actor_lr)
     checked = 0
     for got, exp, g in zip(*map(jax.tree.leaves, (new.actor, want, grads)), strict=True):
@@ -505,8 +515,8 @@ def test_sac_temperature_step():
         float(metrics["alpha_loss"]), -np.log(0.5) * (-entropy + target_entropy), rtol=1e-5
     )
     # gradient -(mean logp + H_target) = entropy - H_target > 0: Adam's first step is -lr * sign(grad)
-    np.testing.assert_allclose(float(new.log_alpha), np.log(0.5) - cfg.alpha_lr, rtol=1e-5)
-    assert float(new.log_alpha) < float(ls.log_alpha)
+    np.testing.assert_allclose(float(new.extra.log_alpha), np.log(0.5) - cfg.alpha_lr, rtol=1e-5)
+    assert float(new.extra.log_alpha) < float(ls.extra.log_alpha)
 
 
 def test_python_bool_branch_matches_traced_branch():
@@ -533,7 +543,7 @@ def test_critic_weight_decay_enters_adam_as_pytorch_does():
     """``algo.critic_weight_decay`` (BCQ's DDPG: Adam(weight_decay=1e-2)): the L2 gradient wd * p is
     added before Adam, so with wd dominating the loss gradient, Adam's first step is -lr sign(p) on
     every kernel entry (AdamW-style decoupled decay would step -lr (sign(g) + wd p) instead)."""
-    bcq_sets = [*SETS, "algo.hidden_sizes=[16,16]"]  # its critic takes the action at layer 2
+    bcq_sets = sets_for("ddpg-bcq", ("algo.hidden_sizes=[16,16]",))  # its critic takes the action at layer 2
     cfg = config.resolve("point", "ddpg-bcq", sets=[*bcq_sets, "algo.critic_weight_decay=1000"]).algo
     algo = algos.make(cfg, SPACE)
     ls = algo.init(jax.random.PRNGKey(0), jnp.zeros(OBS), jnp.zeros(ACT))
@@ -572,7 +582,7 @@ def test_critic_action_layer_feeds_the_action_to_the_second_layer():
     early = CriticEnsemble((8, 6), num_critics=2).init(jax.random.PRNGKey(1), s, a)["params"]["VmapMLP_0"]
     assert early["Dense_0"]["kernel"].shape == (2, OBS + ACT, 8)
     # The ddpg-bcq preset uses it; a layer the critic does not have is refused.
-    bcq = config.resolve("point", "ddpg-bcq", sets=[*SETS, "algo.hidden_sizes=[16,16]"])
+    bcq = config.resolve("point", "ddpg-bcq", sets=sets_for("ddpg-bcq", ("algo.hidden_sizes=[16,16]",)))
     assert bcq.algo.critic_action_layer == 1
     ls = algos.make(bcq.algo, SPACE).init(jax.random.PRNGKey(0), jnp.zeros(OBS), jnp.zeros(ACT))
     first = jax.tree.leaves(ls.critic["params"]["VmapMLP_0"]["Dense_0"])
@@ -586,9 +596,9 @@ def test_critic_action_layer_feeds_the_action_to_the_second_layer():
 def test_sop_normalisation_cap_beta_is_the_authors_2019_variant():
     """algo.normalize_beta: mu <- mu / max(G / beta, 1) (the authors' 2019 code, beta = 1.2); the
     default 1 is the thesis' mu / max(G, 1), bit for bit."""
-    thesis = config.resolve("point", "sop", sets=SETS).algo
+    thesis = config.resolve("point", "sop", sets=sets_for("sop")).algo
     assert thesis.normalize_beta == 1.0
-    cfg = config.resolve("point", "sop", sets=[*SETS, "algo.normalize_beta=1.2"]).algo
+    cfg = config.resolve("point", "sop", sets=sets_for("sop", ("algo.normalize_beta=1.2",))).algo
     _, _, ls, _ = _built("sop")
     obs = jax.random.normal(jax.random.PRNGKey(4), (256, OBS))
     actor = _scaled_actor("sop", ls, obs)

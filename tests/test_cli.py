@@ -51,7 +51,8 @@ def test_train_writes_run_files(tmp_path, capsys):
         (["--env", "point", "--set", "algo.batch_size=64"], "(did you mean buffer.batch_size?)"),
         (["--env", "point", "--set", "algo.utd_ratio=0"], "algo.utd_ratio=0 must be >= 1"),
         (["--env", "point", "--set", "buffer.capacity=-5"], "buffer.capacity=-5 must be >= 1"),
-        (["--env", "point", "--set", "algo.squash=sigmoid"], "valid: tanh, tanh_net, none"),
+        (["--env", "point", "--algo", "sop", "--set", "algo.squash=sigmoid"], "valid: tanh, tanh_net, none"),
+        (["--env", "point", "--set", "algo.squash=none"], "is a field of the dpg learner(s)"),
         (["--env", "point", "--set", "env.task.nope=1"], "valid: ['ctrl_cost_weight'"),
         (["--env", "point", "--set", "env.physics.solver=pgs"], "valid: model, newton, cg"),
         (["--env", "point", "--set", "algo.gamma=abc"], "algo.gamma='abc' is not a number"),
@@ -117,12 +118,12 @@ def test_overwrite_removes_the_old_runs_outputs_and_nothing_else(tmp_path):
 
 
 def test_train_refuses_an_occupied_out_before_compiling(tmp_path, capsys, monkeypatch):
-    import mjxrl.train
+    import mjxrl.trainer
 
     def no_compile(*a, **k):
         raise AssertionError("compiled before checking --out")
 
-    monkeypatch.setattr(mjxrl.train, "compile_program", no_compile)
+    monkeypatch.setattr(mjxrl.trainer, "compile_program", no_compile)
     out = tmp_path / "run"
     out.mkdir()
     (out / "config.json").write_text("{}")
@@ -176,7 +177,7 @@ def test_dry_run_prints_resolved_config(capsys):
     cfg = json.loads(capsys.readouterr().out)
     assert cfg["algo"]["tau"] == 0.01
     assert cfg["algo"]["policy_delay"] == 2  # td3 preset
-    assert cfg["algo"]["warmup_steps"] == 500  # tuned/point-td3.toml beats the algo preset
+    assert cfg["algo"]["warmup_steps"] == 500  # [tuned.td3] of env/point.toml beats the algo preset
     assert os.path.basename(cfg["env"]["name"]) == "point"
 
 

@@ -9,7 +9,7 @@ from mjxrl.config import ConfigError
 
 
 def test_composition_order(tmp_path):
-    # dataclass default 10_000 <- env/point.toml 500 <- algo/td3.toml 25000 <- tuned/point-td3.toml 500
+    # dataclass default 10_000 <- env/point.toml 500 <- algo/td3.toml 25000 <- [tuned.td3] of env/point.toml 500
     assert config.resolve("point", "sac").algo.warmup_steps == 500
     assert config.resolve("point", "td3").algo.warmup_steps == 500
     assert config.resolve("hopper", "td3").algo.warmup_steps == 25_000
@@ -71,6 +71,8 @@ def test_cross_field_checks():
 
 
 def test_resolved_config_is_json():
-    cfg = config.resolve("hopper", "td3")
+    cfg = config.resolve("hopper", "sac")
     d = json.loads(config.to_json(cfg))
     assert d["algo"]["target_entropy"] == "nan" and d["env"]["physics"]["solver"] == "model"
+    d = json.loads(config.to_json(config.resolve("hopper", "sop")))
+    assert d["algo"]["target_noise_clip"] == "inf" and "target_entropy" not in d["algo"]  # (sac's field)

@@ -21,7 +21,8 @@ from mjxrl.envs import cphysics
 from mjxrl.envs.base import resolve_impl
 from test_envs import GYM_IDS, c_env
 
-from mjxrl import config, envs, train
+from mjxrl import config, envs
+from mjxrl import trainer as train
 
 STEPS = 30
 #: float32 rounding of rewards/metrics computed from float32 fields (measured <= 5e-7).

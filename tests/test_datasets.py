@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxrl import checkpoint, train
+from mjxrl import checkpoint
+from mjxrl import trainer as train
 from mjxrl.config import ConfigError, resolve, to_json
 from mjxrl.offline import config as offline_config
 from mjxrl.offline import dataset_cli, generate, io, loop
@@ -330,7 +331,7 @@ def test_execution_oracle_continuations(sac_run, small_chunks, tmp_path, capsys,
         "bail", [*sets, "algo.returns=oracle", f"algo.gamma={ORACLE_GAMMA}"], dataset=str(out), epochs=2
     )
     program = loop.compile_program(run_cfg, algo_cfg, ds, meta)
-    g = np.asarray(program.init(loop.seed_keys(run_cfg), ds).learner.returns[0])
+    g = np.asarray(program.init(program.keys(), ds).learner.returns[0])
     expected = np.zeros(ds.size)
     for s, e in zip(np.concatenate([[0], ends[:-1] + 1]), ends):
         for i in range(s, e + 1):

@@ -379,7 +379,8 @@ def build_domains(domains, pool: ThreadPoolExecutor | None = None) -> dict[str, 
 def train_chunk() -> tuple:
     """One chunk of SAC training on fish-swim (the cheapest compile; its per-episode target lives in
     ``State.info``): 8 env steps, 4-step episodes, tiny networks. Returns ``(state, metrics)``."""
-    from mjxrl import config, train
+    from mjxrl import config
+    from mjxrl import trainer as train
 
     sets = [
         "algo.hidden_sizes=[16,16]",
@@ -687,7 +688,7 @@ def test_sibling_task_compiles_and_steps_as_its_domain(name):
 def test_train_chunk_on_a_dmc_task(compiled):
     """``train_chunk``: every episode ends by the time limit, so every stored transition bootstraps
     (discount 1) and keeps the true final observation; the learner stays finite."""
-    from mjxrl import train
+    from mjxrl import trainer as train
 
     state, out = compiled["train"]
     size = int(state.buffer.size[0])

@@ -5,10 +5,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxrl import config, losses, train
+from mjxrl import config, losses
+from mjxrl import trainer as train
 from mjxrl.algos import ActionSpace
 from mjxrl.algos import make as make_algo
-from mjxrl.algos.actor_critic import make_target_reduction
+from mjxrl.algos.actor_critic import ensemble_critic
 from mjxrl.networks import CriticEnsemble
 from mjxrl.types import Sample, Transition
 
@@ -30,9 +31,9 @@ def test_keep_k_is_mean_of_k_lowest_and_k_can_be_a_traced_value():
 
 
 def test_aqe_reduction_runs_over_flattened_heads():
-    reduce = make_target_reduction(
+    reduce = ensemble_critic(
         _algo_cfg("aqe", "algo.num_critics=3", "algo.critic_heads=2", "algo.keep_k=4")
-    )
+    ).reduce
     np.testing.assert_allclose(
         reduce(Q, jax.random.PRNGKey(0)), [(-1 + 0 + 2 + 3) / 4, (-2 + 0.5 + 1 + 1) / 4]
     )
@@ -58,7 +59,7 @@ def test_redq_subset_has_exactly_m_members_and_changes_per_update():
 def test_tqc_drops_exactly_d_times_n_atoms():
     cfg = _algo_cfg("tqc", "algo.num_critics=2", "algo.critic_heads=5", "algo.tqc_drop=2")
     q = jnp.arange(10.0)[::-1][None, :]  # 10 atoms from 2 critics
-    kept = make_target_reduction(cfg)(q, jax.random.PRNGKey(0))
+    kept = ensemble_critic(cfg).reduce(q, jax.random.PRNGKey(0))
     assert kept.shape == (1, 2 * (5 - 2))
     np.testing.assert_allclose(kept[0], np.arange(6.0))  # the 4 = d*N largest atoms are gone
 

@@ -13,7 +13,7 @@ import shutil
 
 import pytest
 
-import mjxrl.train
+import mjxrl.trainer
 from mjxrl import checkpoint, config, sweep
 from mjxrl.cli import build_parser, main
 from mjxrl.logging import REPLACED_DIR, prepare_out_dir, undo_overwrite
@@ -49,7 +49,7 @@ def _no_compile(monkeypatch):
     def refuse(*a, **k):
         raise AssertionError("compiled, although the command should have stopped before")
 
-    monkeypatch.setattr(mjxrl.train, "compile_program", refuse)
+    monkeypatch.setattr(mjxrl.trainer, "compile_program", refuse)
 
 
 @pytest.fixture(scope="module")
@@ -286,14 +286,14 @@ def test_overwrite_keeps_the_old_run_until_the_new_one_has_a_checkpoint(
     def crash(*a, **k):
         raise RuntimeError("the new run died before its first checkpoint")
 
-    monkeypatch.setattr(mjxrl.train, "run", crash)
+    monkeypatch.setattr(mjxrl.trainer, "run", crash)
     with pytest.raises(RuntimeError):
         main(argv)
     assert "is back in place" in capsys.readouterr().err
     assert _snapshot(run) == before  # the old run, exactly
 
     monkeypatch.undo()
-    real, seen = mjxrl.train.run, {}
+    real, seen = mjxrl.trainer.run, {}
 
     def spy(cfg, **kw):
         seen["aside"] = sorted(os.listdir(run / REPLACED_DIR))
@@ -306,7 +306,7 @@ def test_overwrite_keeps_the_old_run_until_the_new_one_has_a_checkpoint(
 
         return real(cfg, **{**kw, "on_checkpoint": checkpointed})
 
-    monkeypatch.setattr(mjxrl.train, "run", spy)
+    monkeypatch.setattr(mjxrl.trainer, "run", spy)
     assert main(argv) == 0
     assert {"checkpoints", "eval.csv", "run.json"} <= set(seen["aside"])  # kept aside meanwhile ...
     assert "checkpoints" not in seen["outputs"]  # (none of them in the new run's way)
@@ -363,7 +363,7 @@ def test_a_run_that_dies_before_its_first_checkpoint_says_what_its_directory_is(
     def crash(*a, **k):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(mjxrl.train, "run", crash)
+    monkeypatch.setattr(mjxrl.trainer, "run", crash)
     with pytest.raises(RuntimeError):
         main(["train", *TINY, "--steps", "1000", "--out", str(out)])
     err = capsys.readouterr().err
@@ -507,7 +507,9 @@ def test_list_names_every_env_algo_and_offline_learner_with_one_line_each(capsys
     }
     for name in [*list_envs(), *list_algos(), *list_offline_algos()]:
         assert lines.get(name), f"{name}: no line with a description in `mjxrl list`"
-    assert lines["sop"] == ["Streamlined Off-Policy (thesis Algorithm 1, Table 3.1)"]  # configs/algo/sop.toml
+    # configs/algo/sop.toml's header, after the learner it runs on
+    assert lines["sop"] == ["[dpg] Streamlined Off-Policy (thesis Algorithm 1, Table 3.1)"]
+    assert lines["aqe"][0].startswith("[sac] ")
     assert lines["bail"][0].startswith("BAIL (Algorithm 5)")
 
 

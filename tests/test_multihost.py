@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mjxrl.config import resolve
-from mjxrl.train import run
+from mjxrl.trainer import run
 
 _DEFAULT_CACHE = os.path.join(os.path.dirname(__file__), "..", ".jax_cache")
 CACHE = os.path.abspath(os.environ.get("MJXRL_TEST_JAX_CACHE", _DEFAULT_CACHE))

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import mjxrl.program
 from mjxrl.config import ConfigError
 from mjxrl.logging import OutputDirError
 from mjxrl.offline import bail, bc, io, loop, offline_cli, returns
@@ -403,13 +404,13 @@ def test_background_evaluation_compile_gives_the_same_run(bail_run, point_datase
     cfg, algo_cfg, result, _, program = bail_run
     started = []
 
-    class Recording(loop.BackgroundCompile):
+    class Recording(mjxrl.program.BackgroundCompile):
         def run(self):
             super().run()
             started.append(self.compiled is not None)
 
     monkeypatch.setattr(loop, "background_compile", lambda setting="auto": True)
-    monkeypatch.setattr(loop, "BackgroundCompile", Recording)
+    monkeypatch.setattr(mjxrl.program, "BackgroundCompile", Recording)
     again = run_offline(cfg, ds, POINT_META, None, algo_cfg, program=program, quiet=True)
     assert started == [True]
     for a, b in zip(result.evals, again.evals, strict=True):

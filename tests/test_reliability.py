@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxrl import checkpoint, config, train
+from mjxrl import checkpoint, config
+from mjxrl import trainer as train
 from mjxrl.cli import main
 
 # The same tiny run as test_checkpoint.py (its compiled programs are in the shared compile cache).
@@ -37,10 +38,10 @@ def _rows(path):
 
 
 def test_stop_handler_asks_once_then_aborts():
-    from mjxrl.cli import _StopOnSignal
+    from mjxrl.session import StopOnSignal
 
     before = signal.getsignal(signal.SIGINT)
-    with _StopOnSignal() as stop:
+    with StopOnSignal() as stop:
         assert not stop.requested()
         os.kill(os.getpid(), signal.SIGINT)  # first Ctrl-C: a request, no exception
         time.sleep(0.01)
@@ -171,9 +172,9 @@ def test_init_from_warm_starts_the_learner(tmp_path, capsys):
     assert main(["train", *tiny, "--out", str(src)]) == 0
     cfg = config.resolve("point", "sac", sets=["algo.hidden_sizes=[16]", "train.num_seeds=3"])
     prog = train.compile_program(cfg)
-    from mjxrl.cli import _warm_start
+    from mjxrl.session import warm_start
 
-    state, path = _warm_start(prog, cfg, str(src))
+    state, path = warm_start(prog, cfg, str(src))
     with np.load(os.path.join(path, "state.npz")) as data:
         saved = checkpoint.read_meta(path)["paths"]
         actor_leaf = saved.index(next(p for p in saved if p.startswith(".learner.actor")))

@@ -15,7 +15,7 @@ import pytest
 from mjxrl import render
 from mjxrl.cli import main
 from mjxrl.config import resolve, to_json
-from mjxrl.train import build, make_evaluate
+from mjxrl.trainer import build, make_evaluate
 
 SETS = ["algo.hidden_sizes=[16,16]", "train.eval_episodes=2"]
 
@@ -147,7 +147,7 @@ def test_trained_policy_comes_from_the_runs_checkpoint(tmp_path):
     # It is seed 0's learner of the saved state.
     import jax
 
-    from mjxrl.train import compile_program, seed_keys
+    from mjxrl.trainer import compile_program, seed_keys
 
     state = checkpoint.restore(
         checkpoint.latest(str(out)), jax.eval_shape(compile_program(cfg).init, seed_keys(cfg))

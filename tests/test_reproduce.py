@@ -6,35 +6,36 @@ import os
 import numpy as np
 import pytest
 
-from mjxrl import reproduce as rp
 from mjxrl.cli import build_parser
 from mjxrl.config import resolve
+from mjxrl.thesis import catalogue, runner
+from mjxrl.thesis import report as rep
 
 
 def test_verdict_rule():
     rng = np.random.default_rng(0)
     hi, lo = 100 + rng.normal(0, 1, 5), 50 + rng.normal(0, 1, 5)
-    assert rp.verdict(hi, lo)[0] == "confirmed"
-    assert rp.verdict(lo, hi)[0] == "contradicted"
+    assert rep.verdict(hi, lo)[0] == "confirmed"
+    assert rep.verdict(lo, hi)[0] == "contradicted"
     noisy = np.array([0.0, 100.0, 20.0, 80.0, 50.0])
-    assert rp.verdict(noisy, lo + 1)[0] == "inconclusive"  # d well inside 2 se
+    assert rep.verdict(noisy, lo + 1)[0] == "inconclusive"  # d well inside 2 se
     # about-equal: confirmed only when close in absolute terms, not merely noisy
-    assert rp.verdict(lo + 0.1, lo, "~")[0] == "confirmed"
-    assert rp.verdict(hi, lo, "~")[0] == "contradicted"
-    assert rp.verdict(np.array([0.0, 100.0]), np.array([50.0, 51.0]), "~")[0] == "inconclusive"
-    assert rp.verdict(np.array([1.0, np.nan]), lo)[0] == "missing"
+    assert rep.verdict(lo + 0.1, lo, "~")[0] == "confirmed"
+    assert rep.verdict(hi, lo, "~")[0] == "contradicted"
+    assert rep.verdict(np.array([0.0, 100.0]), np.array([50.0, 51.0]), "~")[0] == "inconclusive"
+    assert rep.verdict(np.array([1.0, np.nan]), lo)[0] == "missing"
 
 
 def test_thesis_numbers_match_the_issue_and_the_ratio_columns():
-    data = rp.thesis_data()
-    t42 = {r["env"]: r["values"] for r in rp.thesis_table(data, "4.2")["row"]}
+    data = catalogue.thesis_data()
+    t42 = {r["env"]: r["values"] for r in catalogue.thesis_table(data, "4.2")["row"]}
     envs = ("hopper", "walker2d", "halfcheetah", "ant", "humanoid")
     assert [t42[e]["aqe"] for e in envs] == [3345, 2150, 6378, 4153, 3973]  # as the issue quotes them
     assert [t42[e]["sac"] for e in envs] == [1456, 501, 3055, 2107, 1094]
-    assert [r["at"] for r in rp.thesis_table(data, "4.2")["row"]] == [100_000] * 3 + [250_000] * 2
+    assert [r["at"] for r in catalogue.thesis_table(data, "4.2")["row"]] == [100_000] * 3 + [250_000] * 2
     # the thesis' own summary of Table 4.2: AQE is 2.86x SAC on average
     assert np.mean([t42[e]["aqe"] / t42[e]["sac"] for e in envs]) == pytest.approx(2.86, abs=0.01)
-    t51 = rp.thesis_table(data, "5.1")["row"]
+    t51 = catalogue.thesis_table(data, "5.1")["row"]
     assert len(t51) == 22
     hop = next(r for r in t51 if (r["batch"], r["env"], r["b"]) == ("ddpg-sigma0.1", "hopper", 1))
     assert hop["values"]["bail"] == [2173, 291] and hop["values"]["bcq"] == [1219, 114]
@@ -57,7 +58,9 @@ def _check_resolves(jobs, preset):
 def test_every_planned_command_parses_and_resolves(scale):
     """Every job is a valid mjxrl command line whose config resolves, at the thesis' scale and at
     the smoke scale."""
-    jobs = [j for js in rp.plan(list(rp.COMPARISONS), rp.Options(scale=scale)).values() for j in js]
+    jobs = [
+        j for js in runner.plan(list(catalogue.COMPARISONS), runner.Options(scale=scale)).values() for j in js
+    ]
     assert len({j.name for j in jobs}) == len(jobs) and len({j.out for j in jobs}) == len(jobs)
     _check_resolves(jobs, "faithful")
     if scale != 1.0:
@@ -73,26 +76,28 @@ def test_every_planned_command_parses_and_resolves(scale):
 
 
 def test_plan_errors_and_refusal(tmp_path):
-    with pytest.raises(rp.ReproduceError, match="unknown comparison nope; valid: sop"):
-        rp.plan(["nope"], rp.Options())
-    with pytest.raises(rp.ReproduceError, match="--envs ant: not an env of qbias; valid: hopper"):
-        rp.plan(["qbias"], rp.Options(envs=("ant",)))
-    with pytest.raises(rp.ReproduceError, match="--scale 2"):
-        rp.plan(["qbias"], rp.Options(scale=2))
-    with pytest.raises(rp.ReproduceError, match="--algos nope: not an algo of offline; valid: bail, bc, bcq"):
-        rp.plan(["offline"], rp.Options(algos=("nope",)))
-    only = rp.plan(["offline"], rp.Options(envs=("hopper",), algos=("bail",)))["offline"]
+    with pytest.raises(runner.ReproduceError, match="unknown comparison nope; valid: sop"):
+        runner.plan(["nope"], runner.Options())
+    with pytest.raises(runner.ReproduceError, match="--envs ant: not an env of qbias; valid: hopper"):
+        runner.plan(["qbias"], runner.Options(envs=("ant",)))
+    with pytest.raises(runner.ReproduceError, match="--scale 2"):
+        runner.plan(["qbias"], runner.Options(scale=2))
+    with pytest.raises(
+        runner.ReproduceError, match="--algos nope: not an algo of offline; valid: bail, bc, bcq"
+    ):
+        runner.plan(["offline"], runner.Options(algos=("nope",)))
+    only = runner.plan(["offline"], runner.Options(envs=("hopper",), algos=("bail",)))["offline"]
     assert {j.kind for j in only} == {"dataset", "offline"} and len(only) == 3 + 3 * 2  # gens kept
     root = str(tmp_path / "r")
-    rp.record_plan(root, ["qbias"], rp.Options(scale=0.01))
-    before = open(os.path.join(root, rp.PLAN_FILE)).read()
-    with pytest.raises(rp.ReproduceError, match="planned with --scale 0.01 --seeds 5"):
-        rp.record_plan(root, ["qbias"], rp.Options(scale=0.02))
-    assert open(os.path.join(root, rp.PLAN_FILE)).read() == before
-    rp.record_plan(root, ["sop"], rp.Options(scale=0.01))  # same options: the plan grows
-    assert json.load(open(os.path.join(root, rp.PLAN_FILE)))["comparisons"] == ["qbias", "sop"]
-    assert rp.Options().comparable() == []
-    assert "3 seeds" in " ".join(rp.Options(seeds=3).comparable())
+    runner.record_plan(root, ["qbias"], runner.Options(scale=0.01))
+    before = open(os.path.join(root, runner.PLAN_FILE)).read()
+    with pytest.raises(runner.ReproduceError, match="planned with --scale 0.01 --seeds 5"):
+        runner.record_plan(root, ["qbias"], runner.Options(scale=0.02))
+    assert open(os.path.join(root, runner.PLAN_FILE)).read() == before
+    runner.record_plan(root, ["sop"], runner.Options(scale=0.01))  # same options: the plan grows
+    assert json.load(open(os.path.join(root, runner.PLAN_FILE)))["comparisons"] == ["qbias", "sop"]
+    assert runner.Options().comparable() == []
+    assert "3 seeds" in " ".join(runner.Options(seeds=3).comparable())
 
 
 def _fake_run(root, job, values_by_seed, at):
@@ -111,14 +116,14 @@ def test_report_verdicts_from_run_directories(tmp_path):
     """Table 4.2 on hopper: AQE (3345) above SAC, TQC, REDQ in the thesis. Fake runs where AQE beats
     SAC clearly, loses clearly to TQC and ties REDQ within noise give those three verdicts."""
     root = str(tmp_path / "r")
-    o = rp.Options(envs=("hopper",))
-    jobs = rp.record_plan(root, ["aqe-mujoco"], o)["aqe-mujoco"]
+    o = runner.Options(envs=("hopper",))
+    jobs = runner.record_plan(root, ["aqe-mujoco"], o)["aqe-mujoco"]
     by = {j.name.split("-", 2)[-1]: j for j in jobs}
     assert set(by) == {"sac", "tqc", "redq", "aqe"}
     base = np.array([0.0, 10, 20, 30, 40])
     for algo, level in (("aqe", 3000), ("sac", 1000), ("tqc", 5000), ("redq", 2990)):
         _fake_run(root, by[algo], level + base, 100_000)
-    text = rp.report(root)
+    text = rep.report(root)
     rows = {
         line.split(" | ")[0].lstrip("| "): line.split(" | ")[1]
         for line in text.splitlines()
@@ -130,19 +135,19 @@ def test_report_verdicts_from_run_directories(tmp_path):
     assert "3020 ± 14 (5)" in text and "| 3345 |" in text  # ours (mean ± std (n)) next to the thesis
     # a subset of the algos: the claims about the others are "missing", the rest unchanged
     root3 = str(tmp_path / "r3")
-    jobs3 = rp.record_plan(root3, ["aqe-mujoco"], rp.Options(envs=("hopper",), algos=("sac", "aqe")))
+    jobs3 = runner.record_plan(root3, ["aqe-mujoco"], runner.Options(envs=("hopper",), algos=("sac", "aqe")))
     assert [j.name for j in jobs3["aqe-mujoco"]] == ["aqe-mujoco/hopper-sac", "aqe-mujoco/hopper-aqe"]
     for algo, level in (("aqe", 3000), ("sac", 1000)):
         _fake_run(root3, by[algo], level + base, 100_000)
-    text3 = rp.report(root3)
+    text3 = rep.report(root3)
     assert "| hopper: aqe > sac at 100,000 (thesis 3345 vs 1456) | confirmed |" in text3
     assert "| hopper: aqe > tqc at 100,000 (thesis 3345 vs 1807) | missing |" in text3
     # fewer seeds than the thesis: the same statistics, every verdict "not comparable"
     root2 = str(tmp_path / "r2")
-    jobs2 = rp.record_plan(root2, ["aqe-mujoco"], rp.Options(envs=("hopper",), seeds=3))["aqe-mujoco"]
+    jobs2 = runner.record_plan(root2, ["aqe-mujoco"], runner.Options(envs=("hopper",), seeds=3))["aqe-mujoco"]
     for j in jobs2:
         _fake_run(root2, j, [1.0, 2.0, 3.0], 100_000)
-    text2 = rp.report(root2)
+    text2 = rep.report(root2)
     assert "3 seeds, the thesis uses 5" in text2
     assert "| confirmed |" not in text2 and "| not comparable |" in text2
 
@@ -150,32 +155,31 @@ def test_report_verdicts_from_run_directories(tmp_path):
 def test_runner_budget_stop_and_resume(tmp_path, monkeypatch):
     """A budget that runs out mid-job stops it (SIGTERM) and says so (75); the same command then
     finishes it, and the run equals an uninterrupted one's length with no duplicated rows."""
-    job = rp.Job(
+    job = runner.Job(
         "tiny/point-sop",
         "train",
         ("train", "--env", "point", "--algo", "sop", "--seeds", "2", "--steps", "2000", "--quiet"),
         "runs/tiny/point-sop",
         env_steps=4000,
     )
-    comp = rp.Comparison(
-        "tiny", "tiny", "nowhere", ("point",), lambda o, envs: [job], lambda *a: rp.Section()
-    )
-    monkeypatch.setitem(rp.COMPARISONS, "tiny", comp)
-    monkeypatch.setattr(rp, "MIN_START_S", 0.0)
-    monkeypatch.setattr(rp, "device_name", lambda: "cpu test")
+    comp = catalogue.Comparison("tiny", "tiny", "tiny", "nowhere", ("point",))
+    monkeypatch.setitem(catalogue.COMPARISONS, "tiny", comp)
+    monkeypatch.setitem(runner.PLANNERS, "tiny", lambda comp, o, envs: [job])
+    monkeypatch.setattr(runner, "MIN_START_S", 0.0)
+    monkeypatch.setattr(runner, "device_name", lambda: "cpu test")
     root = str(tmp_path / "r")
     lines = []
-    o = rp.Options(seeds=2)
-    assert rp.run(root, ["tiny"], o, budget_s=3.0, log=lines.append) == 75
-    ledger = json.load(open(os.path.join(root, rp.LEDGER_FILE)))["jobs"]["tiny/point-sop"]
+    o = runner.Options(seeds=2)
+    assert runner.run(root, ["tiny"], o, budget_s=3.0, log=lines.append) == 75
+    ledger = json.load(open(os.path.join(root, runner.LEDGER_FILE)))["jobs"]["tiny/point-sop"]
     assert ledger["status"] == "partial" and ledger["attempts"] == 1
-    assert rp.run(root, ["tiny"], o, log=lines.append) == 0
-    ledger = json.load(open(os.path.join(root, rp.LEDGER_FILE)))["jobs"]["tiny/point-sop"]
+    assert runner.run(root, ["tiny"], o, log=lines.append) == 0
+    ledger = json.load(open(os.path.join(root, runner.LEDGER_FILE)))["jobs"]["tiny/point-sop"]
     assert ledger["status"] == "done" and ledger["attempts"] == 2 and ledger["devices"] == ["cpu test"]
     rows = open(os.path.join(root, job.out, "eval.csv")).read().splitlines()[1:]
     assert len(rows) == len(set(rows)) == 2 * 2  # 2 seeds x evaluations at 1000, 2000
-    assert rp.run(root, ["tiny"], o, log=lines.append) == 0  # nothing left to do
-    assert json.load(open(os.path.join(root, rp.LEDGER_FILE)))["jobs"]["tiny/point-sop"]["attempts"] == 2
+    assert runner.run(root, ["tiny"], o, log=lines.append) == 0  # nothing left to do
+    assert json.load(open(os.path.join(root, runner.LEDGER_FILE)))["jobs"]["tiny/point-sop"]["attempts"] == 2
 
 
 def test_cli(tmp_path, capsys):

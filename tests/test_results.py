@@ -219,17 +219,18 @@ def test_progress_eta_of_a_resumed_run_counts_this_sessions_steps():
 
 
 def write_offline_run(path, algo, first_epoch, returns):
-    """An `mjxrl offline` run directory, written by its own OfflineWriter: evaluations every epoch
-    from ``first_epoch`` (BAIL: after its envelope phase), seed s's return ``returns(s, epoch)``."""
-    from mjxrl.offline.loop import OfflineWriter
+    """An `mjxrl offline` run directory, written by the offline loop's writer (``RunWriter`` with
+    ``OFFLINE_LAYOUT``): evaluations every epoch from ``first_epoch`` (BAIL: after its envelope phase),
+    seed s's return ``returns(s, epoch)``."""
+    from mjxrl.logging import OFFLINE_LAYOUT, RunWriter
 
     path.mkdir(parents=True)
     config = {"algo": {"name": algo}, "env": {"name": "hopper"}, "offline": {"seed": 0, "seeds": 2}}
-    writer = OfflineWriter(str(path), config, [0, 1])
+    writer = RunWriter(str(path), labels=[{"seed": 0}, {"seed": 1}], config=config, layout=OFFLINE_LAYOUT)
     for epoch in range(first_epoch, 11):
         ret = np.array([[returns(s, epoch)] * 3 for s in (0, 1)])
-        writer.eval_rows(float(epoch), 10 * epoch, {"returns": ret, "lengths": np.ones((2, 3))})
-        writer.train_rows(float(epoch), 10 * epoch, {"policy_loss": np.array([1.0, 2.0])}, 100.0)
+        writer.eval_row((float(epoch), 10 * epoch), {"returns": ret, "lengths": np.ones((2, 3))})
+        writer.train_row((float(epoch), 10 * epoch), {"policy_loss": np.array([1.0, 2.0])}, 100.0)
     writer.close()
     return path
 

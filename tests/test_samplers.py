@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxrl import buffer, config, train
+from mjxrl import buffer, config
+from mjxrl import trainer as train
 
 
 def _ids(n):

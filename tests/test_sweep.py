@@ -13,10 +13,11 @@ import jax
 import numpy as np
 import pytest
 
-from mjxrl import checkpoint, results, sweep, train
+from mjxrl import checkpoint, results, sweep
+from mjxrl import trainer as train
 from mjxrl.cli import main
 from mjxrl.config import ConfigError, resolve
-from mjxrl.train import compile_program, run
+from mjxrl.trainer import compile_program, run
 
 TINY = ["algo.hidden_sizes=[16,16]", "train.eval_episodes=2", "train.num_env_steps=1000"]
 LRS = [1e-3, 1e-4]

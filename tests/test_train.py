@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxrl import checkpoint, config, train
+from mjxrl import checkpoint, config, program
+from mjxrl import trainer as train
 
 SETS = ["train.num_seeds=2", "train.num_env_steps=4000", "algo.hidden_sizes=[64,64]"]
 
@@ -81,7 +82,7 @@ def test_background_compile_falls_back_to_the_jit():
     """A call of other argument types than compiled for, or a compile that failed, runs the jit
     (which gives its result, or raises its own error in the caller's thread)."""
     f = jax.jit(lambda x: 2 * x)
-    job = train.BackgroundCompile(f, jax.ShapeDtypeStruct((3,), jnp.float32))
+    job = program.BackgroundCompile(f, jax.ShapeDtypeStruct((3,), jnp.float32))
     np.testing.assert_array_equal(job(jnp.ones(3, jnp.float32)), 2 * np.ones(3))
     assert job.compiled is not None
     np.testing.assert_array_equal(job(jnp.ones(5, jnp.float32)), 2 * np.ones(5))  # other shape
@@ -90,7 +91,7 @@ def test_background_compile_falls_back_to_the_jit():
     def bad(x):
         raise ValueError("bad program")
 
-    job = train.BackgroundCompile(jax.jit(bad), jax.ShapeDtypeStruct((3,), jnp.float32))
+    job = program.BackgroundCompile(jax.jit(bad), jax.ShapeDtypeStruct((3,), jnp.float32))
     job.join()
     assert job.compiled is None
     with pytest.raises(ValueError, match="bad program"):

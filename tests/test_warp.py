@@ -15,9 +15,10 @@ import pytest
 
 pytest.importorskip("warp")
 
-from mjxrl import envs  # noqa: E402
 from mjxrl.envs.base import resolve_impl, tree_where, warp_available, warp_sizes  # noqa: E402
 from test_envs import F32_TOL, PARITY_STEPS, Compiled, check_parity, run_parity, steep_ant_pose  # noqa: E402
+
+from mjxrl import envs  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not warp_available(), reason="MJX's warp backend is not importable")
 
@@ -129,7 +130,7 @@ def test_overflow_is_detected_and_stops_the_run(tmp_path, capsys):
 
 def test_an_evaluation_overflow_is_popped_and_named():
     """The evaluation's per-entry flags never reach eval.csv; a set one becomes the error to raise."""
-    from mjxrl.train import PhysicsOverflowError, pop_eval_overflow
+    from mjxrl.trainer import PhysicsOverflowError, pop_eval_overflow
 
     env = envs.make("hopper", physics={"impl": "warp"})
     env.set_worlds(4)

@@ -10,13 +10,13 @@ import os
 import subprocess
 import sys
 
-from mjxrl.train import XLA_COMMAND_BUFFER_FLAG
+from mjxrl.trainer import XLA_COMMAND_BUFFER_FLAG
 
 SCRIPT = r"""
 import json, os, sys, warnings
 from jax._src import xla_bridge
 from mjxrl import cli
-from mjxrl.train import apply_xla_command_buffers
+from mjxrl.trainer import apply_xla_command_buffers
 
 args = cli.build_parser().parse_args(sys.argv[1:])
 cfg = cli._resolve(args)

@@ -1,6 +1,6 @@
 """The deterministic-actor family: DDPG, TD3, TD3+, SOP, SOP_IG and SAC without entropy.
 
-They differ only in a few knobs of ``AlgoConfig`` (each algo's preset in ``configs/algo``):
+They differ only in a few knobs of ``DPGConfig`` (each algo's preset in ``configs/algo``):
 
 - ``squash``: where the noise enters and how actions are bounded
   ``tanh``:     a = M tanh(mu + eps)                 (SOP, Alg. 1 line 5; SAC without entropy)
@@ -17,14 +17,65 @@ See docs/algorithms/<algo>.md for each algorithm's equations and settings.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
 
 from .. import losses
-from ..config import AlgoConfig
 from ..networks import Actor
+from ..schema import ConfigError, _f
+from . import actor_critic
 from ._action import ActionSpace
-from .actor_critic import ActorSpec
+from .actor_critic import ActorCriticConfig, ActorSpec
+from .base import Learner
+
+
+@dataclass(frozen=True)
+class DPGConfig(ActorCriticConfig):
+    """The deterministic actor's knobs (presets: ddpg, td3, td3plus, sop, sop-ig, sac-noentropy)."""
+
+    learner = "dpg"
+
+    squash: str = _f(
+        "tanh",
+        "deterministic actors: 'tanh' = M tanh(mu + eps) (SOP); 'tanh_net' = clip(M tanh(mu) + M eps) "
+        "(DDPG/TD3); 'none' = clip(p + M eps) with inverting gradients (SOP_IG)",
+        choices=("tanh", "tanh_net", "none"),
+    )
+    explore_sigma: float = _f(
+        0.29,
+        "std of the exploration noise eps (pre-tanh units for squash=tanh, else times M)",
+        minimum=0.0,
+        vmappable=True,
+    )
+    target_sigma: float = _f(
+        0.29, "std of the target-policy smoothing noise (0 = none)", minimum=0.0, vmappable=True
+    )
+    target_noise_clip: float = _f(
+        float("inf"),
+        "clip of the target smoothing noise (TD3: 0.5; inf = no clip)",
+        minimum=0.0,
+        vmappable=True,
+        nonfinite=("inf",),
+    )
+    normalize_output: bool = _f(False, "SOP output normalisation: mu <- mu / G when G = mean|mu| > 1")
+    normalize_beta: float = _f(
+        1.0,
+        "SOP normalisation cap beta: mu <- mu / max(G / beta, 1), G = mean|mu| (1 = the thesis, "
+        "section 3.3.1; 1.2 with explore_sigma = target_sigma = 0.3 = the authors' 2019 code, "
+        "docs/algorithms/sop.md)",
+        minimum=1e-6,
+    )
+    inverting_gradients: bool = _f(False, "SOP_IG: bound the actor by inverting gradients (eq. 3.2)")
+    actor_loss_noise: bool = _f(
+        False, "actor loss on the noisy action M tanh(mu + eps) instead of M tanh(mu) (SAC without entropy)"
+    )
+
+    def check(self) -> None:
+        super().check()
+        if self.inverting_gradients and self.squash != "none":
+            raise ConfigError("algo.inverting_gradients=true needs algo.squash='none' (SOP_IG has no tanh)")
 
 
 @jax.custom_vjp
@@ -49,7 +100,7 @@ def inverting_identity(p: jax.Array, low: jax.Array, high: jax.Array) -> jax.Arr
     return _inverting_identity(p, jnp.broadcast_to(low, p.shape), jnp.broadcast_to(high, p.shape))
 
 
-def make_spec(cfg: AlgoConfig, space: ActionSpace) -> ActorSpec:
+def make_spec(cfg: DPGConfig, space: ActionSpace) -> ActorSpec:
     """ActorSpec of a deterministic actor configured by ``cfg`` (see the module docstring)."""
     net = Actor(tuple(cfg.hidden_sizes), int(space.low.shape[0]), out_per_dim=1, weight_init=cfg.weight_init)
 
@@ -100,3 +151,13 @@ def make_spec(cfg: AlgoConfig, space: ActionSpace) -> ActorSpec:
         actor_loss=actor_loss,
         entropy=False,
     )
+
+
+def make(cfg: DPGConfig, space: ActionSpace) -> actor_critic.Algorithm:
+    """The deterministic-actor learner ``cfg`` describes."""
+    return actor_critic.make(make_spec(cfg, space), cfg, int(space.low.shape[0]))
+
+
+LEARNER = Learner(
+    "dpg", DPGConfig, make, "deterministic actor (DDPG, TD3, TD3+, SOP, SOP_IG, SAC w/o entropy)"
+)

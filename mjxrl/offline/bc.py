@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from .. import optim
 from ..config import _f
 from ..networks import MLP, Actor
 from .base import Dataset, OfflineAlgorithm, OfflineSpec
@@ -54,25 +55,18 @@ class Trainable(NamedTuple):
     def step(self, state: NetState, loss_fn: Callable[[Any], jax.Array]) -> tuple[NetState, jax.Array]:
         """One gradient step on ``loss_fn(params) -> scalar``; returns (new state, loss)."""
         loss, grads = jax.value_and_grad(loss_fn)(state.params)
-        updates, opt = self.tx.update(grads, state.opt, state.params)
-        return NetState(optax.apply_updates(state.params, updates), opt), loss
-
-
-def adam(lr: float, weight_decay: float = 0.0) -> optax.GradientTransformation:
-    """Adam; ``weight_decay`` is PyTorch Adam's coupled L2 (``wd * param`` added to the gradient)."""
-    if weight_decay > 0:
-        return optax.chain(optax.add_decayed_weights(weight_decay), optax.adam(lr))
-    return optax.adam(lr)
+        return NetState(*optim.step(self.tx, state.params, state.opt, grads)), loss
 
 
 def policy_net(hidden_sizes: Sequence[int], action_size: int, lr: float, weight_decay: float, init: str):
-    """The deterministic imitation policy (pre-tanh outputs; ``policy_action`` squashes)."""
-    return Trainable(Actor(tuple(hidden_sizes), action_size, 1, init), adam(lr, weight_decay))
+    """The deterministic imitation policy (pre-tanh outputs; ``policy_action`` squashes); ``weight_decay``
+    is PyTorch Adam's coupled L2 (``optim.adam``)."""
+    return Trainable(Actor(tuple(hidden_sizes), action_size, 1, init), optim.adam(lr, weight_decay))
 
 
 def value_net(hidden_sizes: Sequence[int], lr: float, weight_decay: float, init: str) -> Trainable:
     """A state-value network V(s) -> [..., 1] (BAIL's upper envelope, MARWIL's baseline)."""
-    return Trainable(MLP(tuple(hidden_sizes), 1, init), adam(lr, weight_decay))
+    return Trainable(MLP(tuple(hidden_sizes), 1, init), optim.adam(lr, weight_decay))
 
 
 def policy_action(policy: Trainable, params: Any, obs: jax.Array) -> jax.Array:

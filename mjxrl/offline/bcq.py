@@ -30,7 +30,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from .. import losses
+from .. import losses, optim
+from ..algos.actor_critic import regress_critic
 from ..config import _f
 from ..losses import argmax_action, soft_clipped_target
 from ..networks import KERNEL_INITS, MLP, CriticEnsemble
@@ -158,7 +159,7 @@ def make_behaviour_vae(cfg: VAECriticConfig, action_size: int) -> BehaviourVAE:
     """The behaviour VAE of ``cfg`` (latent 2 * action_size unless ``cfg.latent_size``), Adam(vae_lr)."""
     latent_size = cfg.latent_size or 2 * action_size
     net = VAE(tuple(cfg.vae_hidden_sizes), action_size, latent_size, cfg.weight_init)
-    tx = optax.adam(cfg.vae_lr)
+    tx = optim.adam(cfg.vae_lr)
 
     def init(key: jax.Array, obs: jax.Array, action: jax.Array):
         params = net.init(key, obs, action, jnp.zeros(latent_size))
@@ -168,7 +169,7 @@ def make_behaviour_vae(cfg: VAECriticConfig, action_size: int) -> BehaviourVAE:
         noise = jax.random.normal(key, (*obs.shape[:-1], latent_size))
         grad_fn = jax.value_and_grad(vae_loss, argnums=1, has_aux=True)
         (loss, (recon_loss, kl)), grads = grad_fn(net, params, obs, action, noise, cfg.kl_weight)
-        params, opt_state = adam_step(tx, params, opt_state, grads)
+        params, opt_state = optim.step(tx, params, opt_state, grads)
         return params, opt_state, {"vae_loss": loss, "recon_loss": recon_loss, "kl": kl}
 
     def decode(params: Any, obs: jax.Array, z: jax.Array):
@@ -204,34 +205,6 @@ class Perturbation(nn.Module):
 def repeat_obs(obs: jax.Array, num: int) -> jax.Array:
     """obs [..., O] -> [..., num, O] (a broadcast, not a copy in the traced program)."""
     return jnp.broadcast_to(obs[..., None, :], (*obs.shape[:-1], num, obs.shape[-1]))
-
-
-def adam_step(tx: optax.GradientTransformation, params: Any, opt_state: Any, grads: Any):
-    """One optimiser step -> (params, opt_state)."""
-    updates, opt_state = tx.update(grads, opt_state, params)
-    return optax.apply_updates(params, updates), opt_state
-
-
-def critic_step(
-    critic_net: CriticEnsemble,
-    tx: optax.GradientTransformation,
-    critic: Any,
-    critic_opt: Any,
-    batch: Transition,
-    y: jax.Array,
-):
-    """Regress every critic onto y: [B] (sum over critics of their mean squared error, as both authors).
-
-    Returns (critic, critic_opt, metrics) with ``critic_loss``, ``q_mean`` and ``target_mean``.
-    """
-
-    def loss_fn(params):
-        q = critic_net.apply(params, batch.obs, batch.action)  # [B, N]
-        return losses.critic_loss(q, y)[0], q
-
-    (loss, q), grads = jax.value_and_grad(loss_fn, has_aux=True)(critic)
-    critic, critic_opt = adam_step(tx, critic, critic_opt, grads)
-    return critic, critic_opt, {"critic_loss": loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(y)}
 
 
 class VAEActorCritic(NamedTuple):
@@ -286,6 +259,10 @@ def init_learner(learner: Learner, actor_init: Callable, key: jax.Array, dataset
     )
 
 
+def _mse(q: jax.Array, y: jax.Array, weights: jax.Array | None):
+    return losses.critic_loss(q, y, weights)
+
+
 def learner_update(
     learner: Learner,
     target: Callable,
@@ -305,8 +282,16 @@ def learner_update(
         state.vae, state.vae_opt, batch.obs, batch.action, key_vae
     )
     y = target(state, vae_params, batch, key_target)
-    critic, critic_opt, critic_metrics = critic_step(
-        learner.critic_net, learner.critic_tx, state.critic, state.critic_opt, batch, y
+    # The critic update every learner shares: each critic's mean squared error onto y [B] (both authors).
+    critic, critic_opt, critic_metrics, _ = regress_critic(
+        learner.critic_net.apply,
+        _mse,
+        learner.critic_tx,
+        state.critic,
+        state.critic_opt,
+        batch.obs,
+        batch.action,
+        y,
     )
     actor, actor_opt, actor_metrics, aux = actor_step(state, vae_params, critic, batch.obs, key_actor)
     state = state._replace(
@@ -328,8 +313,8 @@ def make_learner(cfg: VAECriticConfig, action_size: int) -> Learner:
     return Learner(
         make_behaviour_vae(cfg, action_size),
         critic_net,
-        optax.adam(cfg.critic_lr),
-        optax.adam(cfg.actor_lr),
+        optim.adam(cfg.critic_lr),
+        optim.adam(cfg.actor_lr),
         cfg.tau,
     )
 
@@ -365,7 +350,7 @@ def make(cfg: BCQConfig, obs_size: int, action_size: int) -> OfflineAlgorithm:
             return -jnp.mean(q1), jnp.mean(jnp.abs(perturbed - sampled))
 
         (loss, perturbation), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.actor)
-        actor, actor_opt = adam_step(learner.actor_tx, state.actor, state.actor_opt, grads)
+        actor, actor_opt = optim.step(learner.actor_tx, state.actor, state.actor_opt, grads)
         return actor, actor_opt, {"actor_loss": loss, "perturbation_abs": perturbation}, None
 
     def init(key: jax.Array, dataset: Dataset) -> BCQState:

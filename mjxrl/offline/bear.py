@@ -26,9 +26,8 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
-from .. import losses
+from .. import losses, optim
 from ..config import _f
 from ..losses import argmax_action, mmd, soft_clipped_target
 from ..networks import Actor
@@ -39,7 +38,6 @@ from .bcq import (
     MAX_ACTION,
     VAEActorCritic,
     VAECriticConfig,
-    adam_step,
     init_learner,
     learner_update,
     make_learner,
@@ -126,7 +124,7 @@ def make(cfg: BEARConfig, obs_size: int, action_size: int) -> OfflineAlgorithm:
     learner = make_learner(cfg, action_size)
     vae, critic_net = learner.vae, learner.critic_net
     actor_net = Actor(tuple(cfg.actor_hidden_sizes), action_size, out_per_dim=2, weight_init=cfg.weight_init)
-    lagrange_tx = optax.adam(cfg.lagrange_lr)
+    lagrange_tx = optim.adam(cfg.lagrange_lr)
     auto = cfg.lagrange_mode == "auto"
 
     def init(key: jax.Array, dataset: Dataset) -> BEARState:
@@ -173,7 +171,7 @@ def make(cfg: BEARConfig, obs_size: int, action_size: int) -> OfflineAlgorithm:
             return jnp.mean(-q_weight * q_pi + alpha * mmd_b), (mmd_b, q_pi, std)
 
         (loss, (mmd_b, q_pi, std)), grads = jax.value_and_grad(loss_fn, has_aux=True)(ac.actor)
-        actor, actor_opt = adam_step(learner.actor_tx, ac.actor, ac.actor_opt, grads)
+        actor, actor_opt = optim.step(learner.actor_tx, ac.actor, ac.actor_opt, grads)
         metrics = {
             "actor_loss": loss,
             "mmd": jnp.mean(mmd_b),
@@ -192,7 +190,7 @@ def make(cfg: BEARConfig, obs_size: int, action_size: int) -> OfflineAlgorithm:
             return -jnp.mean(-q_pi + jnp.exp(log_lagrange) * (mmd_b - cfg.mmd_threshold))
 
         loss, grad = jax.value_and_grad(neg_lagrangian)(state.log_lagrange)
-        log_lagrange, lagrange_opt = adam_step(lagrange_tx, state.log_lagrange, state.lagrange_opt, grad)
+        log_lagrange, lagrange_opt = optim.step(lagrange_tx, state.log_lagrange, state.lagrange_opt, grad)
         log_lagrange = jnp.clip(log_lagrange, cfg.log_lagrange_min, cfg.log_lagrange_max)
         return state._replace(log_lagrange=log_lagrange, lagrange_opt=lagrange_opt), loss
 

@@ -232,7 +232,7 @@ def _generate_training(args: argparse.Namespace) -> int:
     for path in paths:  # refuse before hours of training, not after
         io.check_target(path, args.format, args.overwrite)
     from ..sweep import check_fits
-    from ..train import entry_mesh
+    from ..trainer import entry_mesh
 
     mesh = entry_mesh(cfg.train.num_seeds, cfg.train.devices)  # its buffer holds every --steps transition
     try:

@@ -2,7 +2,7 @@
 
 - A *training batch* is the whole replay stream of an online run (DDPG with exploration sigma 0.5 or
   0.1, or adaptive SAC), warm-up included: ``generate_training`` runs the online trainer
-  (``mjxrl.train.run``) with a buffer that holds every transition (``buffer.capacity >= steps``), reads
+  (``mjxrl.trainer.run``) with a buffer that holds every transition (``buffer.capacity >= steps``), reads
   each seed's ring from the final state and turns it into a ``Dataset`` with ``dataset_from_replay``.
   Seed ``i`` of the trainer's seeds axis becomes dataset ``i``.
 - An *execution batch* is the data of a trained policy held fixed (thesis: SAC trained to mediocre or
@@ -42,7 +42,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import algos, buffer, train
+from .. import buffer
+from .. import trainer as train
 from ..config import Config, ConfigError, resolve, to_dict, to_json
 from ..distributed import to_host
 from ..envs import TrainingEnv
@@ -210,7 +211,7 @@ def _returns_meta(returns: np.ndarray) -> dict[str, Any]:
 
 def _sigma_of(cfg: Config) -> float | None:
     """The exploration noise std of a deterministic actor (None for SAC's state-dependent sigma(s))."""
-    return cfg.algo.explore_sigma if algos.ALGOS[cfg.algo.name] == "dpg" else None
+    return getattr(cfg.algo, "explore_sigma", None)  # (a field of the deterministic actors' config)
 
 
 # --------------------------------------------------------------------------- training batches
@@ -233,13 +234,14 @@ def training_config(
     """
     base = [*sets, f"train.num_env_steps={steps}", f"train.num_seeds={seeds}"]
     if sigma is not None:
+        # Checked before the field is set: a learner without it would refuse the key itself.
+        if _sigma_of(resolve(env, algo, files=list(files), sets=base)) is None:
+            raise ConfigError(
+                f"--sigma applies to deterministic actors (ddpg, td3, ...); {algo} explores with its "
+                "own state-dependent sigma(s): leave --sigma out"
+            )
         base.append(f"algo.explore_sigma={sigma}")
     cfg = resolve(env, algo, files=list(files), sets=base)
-    if sigma is not None and _sigma_of(cfg) is None:
-        raise ConfigError(
-            f"--sigma applies to deterministic actors (ddpg, td3, ...); {algo} explores with its own "
-            "state-dependent sigma(s): leave --sigma out"
-        )
     if any(s.split("=", 1)[0].strip() == "buffer.capacity" for s in sets):
         if cfg.buffer.capacity < steps:
             raise ConfigError(
@@ -753,40 +755,21 @@ def load_policy(run: str, seed_index: int = 0) -> tuple[Config, Any, int, str]:
 
     ``run`` is an ``mjxrl train`` run directory (its newest checkpoint is used) or one checkpoint folder
     ``RUN_DIR/checkpoints/step_<N>`` of it (an earlier, e.g. mediocre, policy). Only the learner's
-    leaves are read (``checkpoint.restore_part``), not the run's replay buffer.
+    leaves are read (``checkpoint.restore_part``), not the run's replay buffer. ``mjxrl.policy.load``
+    does the work; its errors come back as GenerationErrors naming --run or --policy-seed.
     """
-    from .. import checkpoint, render
+    from .. import policy
 
-    run_dir, path = _checkpoint_of(run)
-    if not os.path.isdir(run_dir):
-        raise GenerationError(f"--run {run}: {run_dir} does not exist (pass an `mjxrl train` run directory)")
-    config_file = os.path.join(run_dir, "config.json")
-    if not os.path.isfile(config_file):
-        raise GenerationError(
-            f"--run {run}: {run_dir} has no config.json (not an `mjxrl train` run directory)"
-        )
     try:
-        cfg, _ = render.load_source(config_file)
-    except (render.RenderError, ConfigError) as e:
+        p = policy.load(run, seed_index)
+    except policy.PolicyError as e:
+        if e.kind == "seed":
+            n = e.num_seeds
+            raise GenerationError(
+                f"--policy-seed {seed_index} is outside the run's {n} seed(s) (0 to {n - 1})"
+            ) from None
         raise GenerationError(f"--run {run}: {e}") from None
-    path = path or checkpoint.latest(run_dir)
-    if path is None:
-        raise GenerationError(
-            f"--run {run}: no checkpoint of trained parameters in {run_dir}/checkpoints "
-            "(train with `mjxrl train`; it checkpoints every train.checkpoint_interval and at the end)"
-        )
-    if not 0 <= seed_index < cfg.train.num_seeds:
-        raise GenerationError(
-            f"--policy-seed {seed_index} is outside the run's {cfg.train.num_seeds} seed(s) (0 to "
-            f"{cfg.train.num_seeds - 1})"
-        )
-    template = learner_template(train.build(cfg))
-    try:
-        learner = checkpoint.restore_part(path, template, ".learner")
-        step = int(checkpoint.read_meta(path)["env_steps"])
-    except checkpoint.CheckpointError as e:
-        raise GenerationError(f"--run {run}: {e}") from None
-    return cfg, jax.tree.map(lambda x: x[seed_index], learner), step, path
+    return p.cfg, p.learner, p.env_steps, p.checkpoint
 
 
 def make_rollout(c: train.Components, length: int, compiler_options: dict | None = None) -> Callable:

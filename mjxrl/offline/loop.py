@@ -3,12 +3,14 @@
 Per update, on the device: ``indices = algo.sample_indices(state, key)`` then ``algo.update(state,
 dataset, indices, key, step)`` with ``step`` the UNBATCHED run-wide update index (phase switches such
 as BAIL's envelope -> imitation are driven by it). One chunk is the ``updates_per_eval`` updates
-between two evaluations (0.5 epoch by default; 1 epoch = ``dataset.size`` samples). The host runs the
-chunks, evaluates the deterministic policy in the dataset's env (``eval_episodes`` episodes, the
-online loop's ``mjxrl.train.make_evaluate``), writes the run files and prints progress. Chunks that
-end before ``algo.policy_start`` (BAIL's envelope phase: the policy is still its initialisation) are
-not evaluated; the first evaluation is the one at or after it (the thesis' BAIL curves start at
-epoch 50), and the last chunk is always evaluated.
+between two evaluations (0.5 epoch by default; 1 epoch = ``dataset.size`` samples). The program is
+``mjxrl.program.build_program``'s (the dataset is the chunk's unbatched ``data``) and the host loop
+``mjxrl.loop.run``, as online: it runs the chunks, evaluates the deterministic policy in the dataset's
+env (``eval_episodes`` episodes, ``mjxrl.evaluation.make_episode_evaluation``), writes the run files
+(``mjxrl.logging.RunWriter`` with ``OFFLINE_LAYOUT``) and prints progress. Chunks that end before
+``algo.policy_start`` (BAIL's envelope phase: the policy is still its initialisation) are not
+evaluated; the first evaluation is the one at or after it (the thesis' BAIL curves start at epoch
+50), and the last chunk is always evaluated.
 
 The protocol score (thesis 5.3.2): per seed, the mean of its last ``score_evals`` (10) evaluations
 (epochs 95.5-100 of 100); reported as mean and (population) std over seeds.
@@ -20,32 +22,27 @@ Run directory: ``config.json`` (offline fields, the learner's config, env, datas
 
 from __future__ import annotations
 
-import csv
-import functools
-import json
-import os
+import dataclasses
 import sys
 import time
 from collections.abc import Callable
-from types import SimpleNamespace
 from typing import Any, NamedTuple, TextIO
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import loop
 from ..config import ConfigError, merge
 from ..envs import PHYSICS_PRESETS
 from ..envs import make as make_env
-from ..logging import EVAL_COLUMNS, _fmt, _hms, finish_overwrite, prepare_out_dir, undo_overwrite
-from ..train import BackgroundCompile, background_compile, make_evaluate, pop_eval_overflow
+from ..evaluation import make_episode_evaluation, pop_eval_overflow
+from ..logging import OFFLINE_LAYOUT, RunWriter, finish_overwrite, hms, prepare_out_dir, undo_overwrite
+from ..program import Program, background_compile, build_program
 from .base import Dataset, OfflineAlgorithm
 from .config import OfflineConfig, Schedule, run_config_dict, schedule
 from .registry import get
 from .returns import check_returns, with_dataset_horizon
-
-#: eval.csv columns: the online ones that apply offline (no env steps, no critic), x axis in epochs.
-OFFLINE_EVAL_COLUMNS = ["seed", "epoch", "updates", *EVAL_COLUMNS[2:7], "wall_time_s"]
 
 
 class RunState(NamedTuple):
@@ -62,17 +59,6 @@ class OfflineResult(NamedTuple):
     evals: list[dict[str, Any]]
     score: dict[str, Any]
     out_dir: str | None
-
-
-def seed_keys(cfg: OfflineConfig) -> jax.Array:
-    """One root PRNG key per seed: ``PRNGKey(seed + i)``."""
-    return jax.vmap(jax.random.PRNGKey)(cfg.seed + jnp.arange(cfg.seeds))
-
-
-def eval_key(cfg: OfflineConfig, seed_index: int, eval_index: int) -> jax.Array:
-    """Evaluation keys are separate from training keys (as mjxrl.train.eval_key)."""
-    root = jax.random.PRNGKey(cfg.seed + seed_index)
-    return jax.random.fold_in(jax.random.fold_in(root, 0x5EED), eval_index)
 
 
 def with_env(meta: dict[str, Any], cfg: OfflineConfig) -> dict[str, Any]:
@@ -120,7 +106,7 @@ def make_eval_env(meta: dict[str, Any]) -> tuple[Any, int]:
 
 
 def make_chunk(algo: OfflineAlgorithm, sched: Schedule) -> Callable:
-    """Per-seed chunk ``(state, dataset, chunk_index) -> (state, row)``; vmap with in_axes (0, None, None).
+    """Per-seed chunk ``(state, chunk_index, dataset) -> (state, row)``; vmap with in_axes (0, None, None).
 
     ``row`` holds each learner metric's mean over the chunk's updates (NaN-skipping: a phase's
     metrics are NaN outside it).
@@ -133,7 +119,7 @@ def make_chunk(algo: OfflineAlgorithm, sched: Schedule) -> Callable:
         learner, metrics = algo.update(state.learner, dataset, indices, key_update, step)
         return state._replace(learner=learner), metrics
 
-    def chunk(state: RunState, dataset: Dataset, chunk_index: jax.Array):
+    def chunk(state: RunState, chunk_index: jax.Array, dataset: Dataset):
         steps = chunk_index * length + jnp.arange(length, dtype=jnp.int32)
         state, metrics = jax.lax.scan(lambda s, t: one(s, t, dataset), state, steps)
         return state, jax.tree.map(jnp.nanmean, metrics)
@@ -142,41 +128,27 @@ def make_chunk(algo: OfflineAlgorithm, sched: Schedule) -> Callable:
 
 
 def make_evaluate_offline(algo: OfflineAlgorithm, env: Any, horizon: int, episodes: int) -> Callable:
-    """Per-seed ``(learner, key) -> {"returns": [E], "lengths": [E]}`` via ``mjxrl.train.make_evaluate``.
+    """Per-seed ``(learner, key) -> {"returns": [E], "lengths": [E]}``: ``episodes`` episodes of the
+    deterministic policy (``evaluation.make_episode_evaluation``; no Q-bias: there is no critic to
+    diagnose), plus ``physics_overflow`` on warp (checked, then popped, by the host loop).
 
     Policies act in [-1, 1] (the Dataset contract); actions are mapped affinely to the env's bounds.
     """
     low, high = np.asarray(env.action_low), np.asarray(env.action_high)
     center, half = jnp.asarray((high + low) / 2), jnp.asarray((high - low) / 2)
-    shim = SimpleNamespace(
-        # qbias_episodes = 0: no critic to diagnose
-        cfg=SimpleNamespace(
-            train=SimpleNamespace(eval_episodes=episodes, qbias_episodes=0, qbias_cutoff=1),
-            algo=SimpleNamespace(gamma=1.0),
-        ),
-        train_env=SimpleNamespace(episode_length=horizon),
-        env=env,
-        algo=SimpleNamespace(act=lambda learner, obs: center + half * algo.act(learner, obs)),
+    return make_episode_evaluation(
+        env, horizon, episodes, lambda learner, obs: center + half * algo.act(learner, obs)
     )
-    evaluate = make_evaluate(shim)
-
-    def run(learner, key):
-        out = evaluate(learner, key)
-        keep = ("returns", "lengths", "physics_overflow")  # the last on warp only (checked, then popped)
-        return {k: v for k, v in out.items() if k in keep}
-
-    return run
 
 
-class Program(NamedTuple):
-    """The compiled pieces of an offline run (built once; compiled lazily on first call)."""
+@dataclasses.dataclass
+class OfflineProgram(Program):
+    """The compiled pieces of an offline run (``mjxrl.program.Program``: ``init(keys, dataset)``,
+    ``chunk(state, chunk_index, dataset)``, ``evaluate(learner, keys)``), and what it was built for."""
 
-    algo: OfflineAlgorithm
-    algo_cfg: Any  # the learner config as run (``horizon = 0`` resolved to the eval env's time limit)
-    schedule: Schedule
-    init: Callable
-    chunk: Callable
-    evaluate: Callable
+    algo: OfflineAlgorithm | None = None
+    algo_cfg: Any = None  # the learner config as run (``horizon = 0`` resolved to the eval env's time limit)
+    schedule: Schedule | None = None
     env: Any = None  # the evaluation env (its physics sizes name the fields of an overflow error)
 
 
@@ -191,8 +163,9 @@ def compile_program(
     dataset: Dataset,
     meta: dict[str, Any],
     compiler_options: dict[str, Any] | None = None,
-) -> Program:
-    """jit(vmap) of init, chunk and evaluation for ``cfg`` on ``dataset`` (evaluated in meta's env).
+) -> OfflineProgram:
+    """jit(vmap) of init, chunk and evaluation for ``cfg`` on ``dataset`` (evaluated in meta's env):
+    ``mjxrl.program.build_program`` of one seed's functions, seeds ``cfg.seed + i``.
 
     ``compiler_options`` (default ``COMPILER_OPTIONS``) are passed to every ``jax.jit``. A learner
     asking for ``returns = "oracle"`` on a dataset without matching continuation returns is refused
@@ -211,19 +184,30 @@ def compile_program(
     algo_cfg = with_dataset_horizon(algo_cfg, horizon)
     algo = get(cfg.algo).make(algo_cfg, obs_size, action_size)
     sched = schedule(cfg, algo_cfg, dataset.size)
+    evaluate = make_evaluate_offline(algo, env, horizon, cfg.eval_episodes)
 
-    def init_one(key: jax.Array, data: Dataset) -> RunState:
+    def init_one(key: jax.Array, entry_args: None, data: Dataset) -> RunState:
         key_init, key_train = jax.random.split(key)
         return RunState(algo.init(key_init, data), key_train)
 
+    def evaluate_one(learner: Any, key: jax.Array, entry_args: None) -> dict[str, jax.Array]:
+        return evaluate(learner, key)
+
     if hasattr(env, "set_worlds"):  # warp: its shared contact buffer covers every evaluated episode
         env.set_worlds(cfg.seeds * cfg.eval_episodes)
-    options = COMPILER_OPTIONS if compiler_options is None else compiler_options
-    jit = functools.partial(jax.jit, compiler_options=options)
-    init = jit(jax.vmap(init_one, in_axes=(0, None)))
-    chunk = jit(jax.vmap(make_chunk(algo, sched), in_axes=(0, None, None)), donate_argnums=0)
-    evaluate = jit(jax.vmap(make_evaluate_offline(algo, env, horizon, cfg.eval_episodes)))
-    return Program(algo, algo_cfg, sched, init, chunk, evaluate, env)
+    return build_program(
+        init_one,
+        make_chunk(algo, sched),
+        evaluate_one,
+        cfg.seed + np.arange(cfg.seeds),
+        num_data=1,
+        compiler_options=COMPILER_OPTIONS if compiler_options is None else compiler_options,
+        cls=OfflineProgram,
+        algo=algo,
+        algo_cfg=algo_cfg,
+        schedule=sched,
+        env=env,
+    )
 
 
 def protocol_score(eval_means: np.ndarray, last: int) -> dict[str, Any]:
@@ -241,68 +225,6 @@ def protocol_score(eval_means: np.ndarray, last: int) -> dict[str, Any]:
     }
 
 
-class OfflineWriter:
-    """config.json, eval.csv and train.csv of an offline run (rows flushed as they arrive)."""
-
-    def __init__(self, out_dir: str, config: dict[str, Any], seeds: list[int]):
-        self.out_dir, self.seeds, self.start = out_dir, seeds, time.time()
-        with open(os.path.join(out_dir, "config.json"), "w") as f:
-            json.dump(config, f, indent=2, sort_keys=True)
-            f.write("\n")
-        self._eval = open(os.path.join(out_dir, "eval.csv"), "w", newline="")
-        self._eval_csv = csv.writer(self._eval)
-        self._eval_csv.writerow(OFFLINE_EVAL_COLUMNS)
-        self._train: TextIO | None = None
-        self._train_csv: Any = None
-
-    def eval_rows(self, epoch: float, updates: int, result: dict[str, np.ndarray]) -> None:
-        """One eval.csv row per seed from returns/lengths [S, E]."""
-        ret = np.asarray(result["returns"], np.float64)
-        stats = {
-            "return_mean": ret.mean(1),
-            "return_std": ret.std(1),
-            "return_min": ret.min(1),
-            "return_max": ret.max(1),
-            "length_mean": np.asarray(result["lengths"], np.float64).mean(1),
-            "wall_time_s": np.full(len(self.seeds), time.time() - self.start),
-        }
-        for i, seed in enumerate(self.seeds):
-            row = {
-                "seed": seed,
-                "epoch": _fmt(epoch),
-                "updates": updates,
-                **{k: _fmt(v[i]) for k, v in stats.items()},
-            }
-            self._eval_csv.writerow([row[c] for c in OFFLINE_EVAL_COLUMNS])
-        self._eval.flush()
-
-    def train_rows(
-        self, epoch: float, updates: int, row: dict[str, np.ndarray], updates_per_s: float
-    ) -> None:
-        keys = sorted(row)
-        if self._train is None:
-            self._train = open(os.path.join(self.out_dir, "train.csv"), "w", newline="")
-            self._train_csv = csv.writer(self._train)
-            self._train_csv.writerow(["seed", "epoch", "updates", *keys, "updates_per_s", "wall_time_s"])
-        wall = time.time() - self.start
-        for i, seed in enumerate(self.seeds):
-            values = [_fmt(np.asarray(row[k])[i]) for k in keys]
-            self._train_csv.writerow(
-                [seed, _fmt(epoch), updates, *values, f"{updates_per_s:.1f}", f"{wall:.1f}"]
-            )
-        self._train.flush()
-
-    def score(self, score: dict[str, Any]) -> None:
-        with open(os.path.join(self.out_dir, "score.json"), "w") as f:
-            json.dump(score, f, indent=2)
-            f.write("\n")
-
-    def close(self) -> None:
-        for f in (self._eval, self._train):
-            if f:
-                f.close()
-
-
 def run_offline(
     cfg: OfflineConfig,
     dataset: Dataset,
@@ -310,7 +232,7 @@ def run_offline(
     out_dir: str | None = None,
     algo_cfg: Any = None,
     *,
-    program: Program | None = None,
+    program: OfflineProgram | None = None,
     overwrite: bool = False,
     quiet: bool = False,
     stream: TextIO | None = None,
@@ -334,7 +256,10 @@ def run_offline(
     if out_dir:
         out_dir = prepare_out_dir(out_dir, overwrite=overwrite)
         try:
-            writer = OfflineWriter(out_dir, run_config_dict(cfg, algo_cfg, meta), seeds)
+            config = run_config_dict(cfg, algo_cfg, meta)
+            writer = RunWriter(
+                out_dir, labels=[{"seed": s} for s in seeds], config=config, layout=OFFLINE_LAYOUT
+            )
         except BaseException:
             undo_overwrite(out_dir)
             raise
@@ -351,57 +276,67 @@ def run_offline(
         + (f" -> {out_dir}" if out_dir else "")
     )
     start = time.time()
-    try:
-        state = prog.init(seed_keys(cfg), dataset)
-        # Off the CPU, the evaluation program (MJX) compiles in a thread while the first chunk runs.
-        evaluate = prog.evaluate
-        if sched.num_evals and background_compile():
-            keys_spec = jax.ShapeDtypeStruct((cfg.seeds, 2), jnp.uint32)
-            evaluate = BackgroundCompile(prog.evaluate, state.learner, keys_spec)
-        evals: list[dict[str, Any]] = []
-        policy_start = prog.algo.policy_start(dataset.size, sched.batch_size)
-        evaluated_since = None  # wall time when the first evaluated chunk started (for the ETA)
-        for i in range(sched.num_evals):
-            t0 = time.perf_counter()
-            state, row = prog.chunk(state, dataset, jnp.asarray(i, jnp.int32))
-            row = jax.device_get(row)
-            ups = sched.updates_per_eval * cfg.seeds / max(time.perf_counter() - t0, 1e-9)
-            updates = (i + 1) * sched.updates_per_eval
-            epoch = sched.epoch(updates)
-            if writer:
-                writer.train_rows(epoch, updates, row, ups)
-            head = f"epoch {epoch:7.2f}/{cfg.epochs:g} | {updates:>9,} updates | {ups:,.0f} updates/s"
-            head += " (all seeds)"
-            if updates < policy_start and i < sched.num_evals - 1:  # the policy is untrained
-                losses = "".join(  # BAIL's envelope: training and validation loss, mean over seeds
-                    f" | {k.replace('_', ' ')} {np.nanmean(row[k]):.4g}"
-                    for k in ("envelope_loss", "val_loss")
-                    if k in row and np.isfinite(row[k]).any()
-                )
-                say(
-                    f"{head}{losses} | no eval: the policy trains from epoch "
-                    f"{sched.epoch(policy_start):g} | elapsed {_hms(time.time() - start)}"
-                )
-                continue
-            if evaluated_since is None:
-                evaluated_since = time.time() - (time.perf_counter() - t0)
-            keys = jnp.stack([eval_key(cfg, s, i + 1) for s in range(cfg.seeds)])
-            result = jax.device_get(evaluate(state.learner, keys))
-            overflow = pop_eval_overflow(
-                result, prog.env, [f"seed {cfg.seed + s}" for s in range(cfg.seeds)], f"epoch {epoch:g}"
+    policy_start = prog.algo.policy_start(dataset.size, sched.batch_size)
+    progress = {"evals": 0, "chunk_start": start, "evaluated_since": None, "eval": None}
+
+    def at(done: int) -> tuple[float, int]:
+        updates = done * sched.updates_per_eval
+        return sched.epoch(updates), updates
+
+    def on_eval(done: int, result: dict[str, np.ndarray]) -> None:
+        if progress["evaluated_since"] is None:  # wall time when the first evaluated chunk started
+            progress["evaluated_since"] = progress["chunk_start"]
+        progress["evals"] += 1
+        progress["eval"] = result
+        if writer:
+            writer.eval_row(at(done), result)
+
+    def on_chunk(done: int, row: dict[str, np.ndarray], ups: float) -> None:
+        epoch, updates = at(done)
+        if writer:
+            writer.train_row((epoch, updates), row, ups)
+        head = f"epoch {epoch:7.2f}/{cfg.epochs:g} | {updates:>9,} updates | {ups:,.0f} updates/s"
+        head += " (all seeds)"
+        result, progress["eval"] = progress["eval"], None
+        if result is None:  # the policy is untrained
+            losses = "".join(  # BAIL's envelope: training and validation loss, mean over seeds
+                f" | {k.replace('_', ' ')} {np.nanmean(row[k]):.4g}"
+                for k in ("envelope_loss", "val_loss")
+                if k in row and np.isfinite(row[k]).any()
             )
-            if overflow is not None:
-                raise overflow
-            evals.append({"epoch": epoch, "updates": updates, **result})
-            if writer:
-                writer.eval_rows(epoch, updates, result)
+            say(
+                f"{head}{losses} | no eval: the policy trains from epoch "
+                f"{sched.epoch(policy_start):g} | elapsed {hms(time.time() - start)}"
+            )
+        else:
             means = np.asarray(result["returns"]).mean(axis=1)
             elapsed = time.time() - start
-            eta = (time.time() - evaluated_since) / len(evals) * (sched.num_evals - i - 1)
+            eta = (time.time() - progress["evaluated_since"]) / progress["evals"] * (sched.num_evals - done)
             say(
                 f"{head} | eval return {means.mean():.1f} ± {means.std():.1f} (over seeds) | "
-                f"elapsed {_hms(elapsed)} ETA {_hms(eta)}"
+                f"elapsed {hms(elapsed)} ETA {hms(eta)}"
             )
+        progress["chunk_start"] = time.time()
+
+    def check_eval(done: int, result: dict[str, np.ndarray]) -> Exception | None:
+        names = [f"seed {s}" for s in seeds]
+        return pop_eval_overflow(result, prog.env, names, f"epoch {at(done)[0]:g}")
+
+    try:
+        state = prog.init(prog.keys(), dataset)
+        progress["chunk_start"] = time.time()
+        state, evaluated = loop.run(
+            prog,
+            loop.Schedule(sched.num_evals, sched.updates_per_eval, eval_from=policy_start),
+            state,
+            data=(dataset,),
+            on_chunk=on_chunk,
+            on_eval=on_eval,
+            check_eval=check_eval,
+            # Off the CPU, the evaluation program (MJX) compiles in a thread while the first chunk runs.
+            background=background_compile(),
+        )
+        evals = [dict(zip(("epoch", "updates"), at(done)), **result) for done, result in evaluated]
         eval_means = np.stack([np.asarray(e["returns"]).mean(axis=1) for e in evals], axis=1)  # [S, N]
         score = protocol_score(eval_means, cfg.score_evals)
         score.update(
@@ -413,7 +348,7 @@ def run_offline(
             score_epochs=[float(e["epoch"]) for e in evals[-score["score_evals"] :]],
         )
         if writer:
-            writer.score(score)
+            writer.write_json("score.json", score)
     except BaseException:  # --overwrite: the replaced run stays until this one has finished
         if writer:
             writer.close()

@@ -2,14 +2,14 @@
 
 Per env step, on the device: act (uniform warm-up or the exploring policy) -> env step with
 auto-reset -> buffer add (non-finite steps skipped) -> ``utd_ratio * num_envs`` x (sample -> update).
-The host only runs chunks, evaluates, logs and reports progress between them.
+The host only runs chunks, evaluates, logs and reports progress between them. This module supplies
+the online side's per-entry functions (init, chunk, evaluation) and checks; ``mjxrl.program`` compiles
+them and ``mjxrl.loop`` is the host loop (docs/design.md, "One program, one host loop").
 """
 
 from __future__ import annotations
 
 import dataclasses
-import threading
-import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -17,12 +17,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import algos, buffer
+from . import algos, buffer, loop
 from .config import Config
-from .distributed import put, to_host
 from .envs import TrainingEnv
 from .envs import make as make_env
-from .losses import normalised_q_bias
+from .evaluation import PhysicsOverflowError, QBias, make_episode_evaluation, pop_eval_overflow
+from .loop import UnsafeStateError
+from .program import Program as ProgramBase
+from .program import background_compile, build_program, set_matmul_precision
+from .program import eval_key as entry_eval_key
+from .program import seed_keys as entry_seed_keys
 from .types import TrainState, Transition
 
 #: Fraction of the action range beyond which an action counts as saturated (section 3.2 diagnostic).
@@ -46,19 +50,29 @@ def build(cfg: Config) -> Components:
     Also applies ``train.matmul_precision`` (unless "default"), before anything is traced: every
     command (train, sweep, bench, offline) builds its components here first.
     """
-    if cfg.train.matmul_precision != "default":
-        jax.config.update("jax_default_matmul_precision", cfg.train.matmul_precision)
+    set_matmul_precision(cfg.train.matmul_precision)
     apply_xla_command_buffers(cfg.train.xla_command_buffers)
     env = make_env(cfg.env.name, physics=cfg.env.physics, **cfg.env.task)
     episode_length = cfg.env.episode_length or env.episode_length
     train_env = TrainingEnv(env, episode_length)
     space = algos.ActionSpace.from_env(env)
+    return Components(env, train_env, make_algo(cfg, space), make_buffer(cfg), space, cfg)
+
+
+def make_algo(cfg: Config, space: algos.ActionSpace) -> algos.Algorithm:
+    """The learner of ``cfg.algo``, on normalised observations if ``env.normalize_obs``."""
     algo = algos.make(cfg.algo, space)
-    return Components(env, train_env, algo, make_buffer(cfg), space, cfg)
+    if cfg.env.normalize_obs:
+        from . import normalizer
+
+        algo = normalizer.wrap(algo, cfg.env.normalize_obs_clip)
+    return algo
 
 
 #: The XLA:GPU command-buffer kinds of ``train.xla_command_buffers=on`` (XLA's defaults plus the loops).
-XLA_COMMAND_BUFFER_FLAG = "--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
+XLA_COMMAND_BUFFER_FLAG = (
+    "--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
+)
 
 
 def apply_xla_command_buffers(setting: str) -> bool:
@@ -111,14 +125,12 @@ def with_hparams(c: Components, hparams: dict[str, jax.Array] | None) -> Compone
     cfg = dataclasses.replace(
         cfg, **{sec: dataclasses.replace(getattr(cfg, sec), **vals) for sec, vals in sections.items()}
     )
-    algo = algos.make(cfg.algo, c.space)
-    return c._replace(algo=algo, buffer=make_buffer(cfg), cfg=cfg)
+    return c._replace(algo=make_algo(cfg, c.space), buffer=make_buffer(cfg), cfg=cfg)
 
 
 def seed_keys(cfg: Config) -> jax.Array:
-    """One root PRNG key per seed: ``PRNGKey(train.seed + i)``."""
-    seeds = cfg.train.seed + jnp.arange(cfg.train.num_seeds)
-    return jax.vmap(jax.random.PRNGKey)(seeds)
+    """One root PRNG key per seed: ``PRNGKey(train.seed + i)`` (``mjxrl.program.seed_keys``)."""
+    return entry_seed_keys(cfg.train.seed + np.arange(cfg.train.num_seeds))
 
 
 def init_state(c: Components, key: jax.Array, hparams: dict[str, jax.Array] | None = None) -> TrainState:
@@ -182,7 +194,8 @@ def make_chunk(c: Components) -> Callable[[TrainState, jax.Array], tuple[TrainSt
         key, key_act, key_warm, key_upd = jax.random.split(state.key, 4)
         env_steps = t * num_envs  # collected before this step (unbatched)
         obs = state.env_state.obs
-        policy_action, mu = c.algo.explore(state.learner, obs, key_act)
+        learner = state.learner if c.algo.observe is None else c.algo.observe(state.learner, obs)
+        policy_action, mu = c.algo.explore(learner, obs, key_act)
         action = jnp.where(
             env_steps < cfg.algo.warmup_steps, c.space.uniform(key_warm, (num_envs,)), policy_action
         )
@@ -200,12 +213,12 @@ def make_chunk(c: Components) -> Callable[[TrainState, jax.Array], tuple[TrainSt
             updates_per_step,
         )
 
-        shapes = metric_shapes(state.learner, bstate)
+        shapes = metric_shapes(learner, bstate)
         learner, bstate, upd_metrics = jax.lax.cond(
             t >= first_update_step,
             lambda lb: updates(*lb, key_upd, t),
             lambda lb: (*lb, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)),
-            (state.learner, bstate),
+            (learner, bstate),
         )
         done = nxt.done > 0
         centred = jnp.abs(action - c.space.center) / half
@@ -274,16 +287,8 @@ def all_finite(tree: Any) -> jax.Array:
     return jnp.all(jnp.stack(flags)) if flags else jnp.asarray(True)
 
 
-class UnsafeStateError(RuntimeError):
-    """A chunk left a state that must not be continued; the run stopped before saving that state."""
-
-
 class NonFiniteError(UnsafeStateError):
     """The learner of some seed became NaN/Inf; the run stopped before saving that state."""
-
-
-class PhysicsOverflowError(UnsafeStateError):
-    """MuJoCo Warp dropped contacts or constraint rows (``env.physics.naconmax``/``njmax`` too small)."""
 
 
 class ObsRingOverflowError(UnsafeStateError):
@@ -302,150 +307,43 @@ _COLLECTION_KEYS = {
 
 
 def make_evaluate(c: Components) -> Callable[[Any, jax.Array], dict[str, jax.Array]]:
-    """Per-seed evaluation ``(learner, key) -> dict``: returns and the Q-bias diagnostics.
-
-    Runs ``train.eval_episodes`` episodes of the deterministic policy and ``train.qbias_episodes``
-    episodes of the policy the REDQ code evaluates the bias of (``algo.policy_sample``: a sample of the
-    stochastic policy for SAC-type learners) side by side in one batch, up to the time limit; a
-    terminated or non-finite episode stops accumulating, and the rollout ends once every episode has (a
-    while loop). Returns ``returns``/``lengths`` [E] of the deterministic episodes and the normalised
-    bias of the REDQ code ("as defined by the REDQ authors", thesis section 4.4.3), from the first
-    ``train.qbias_cutoff`` steps of each Q-bias episode: at each visited (s_t, a_t), ``(Q(s_t, a_t) -
-    G_t) / max(|G_t|, 10)`` with the learner's ``q_value`` (the mean of all its estimates) and the
-    discounted return with entropy ``G_t = r_t + gamma (G_{t+1} - alpha log pi(a_{t+1}|s_{t+1}))`` (no
-    bootstrap at the episode's end); ``q_bias_mean`` and ``q_bias_std`` are its mean and (population)
-    std over those pairs, nan when ``qbias_episodes`` is 0. See docs/algorithms/aqe.md.
+    """Per-seed evaluation ``(learner, key) -> dict`` of a run: ``evaluation.make_episode_evaluation``
+    of the learner's deterministic ``act`` in the raw task, for ``train.eval_episodes`` episodes up to
+    the collection env's time limit, with the Q-bias diagnostic of ``train.qbias_episodes`` episodes
+    of ``algo.policy_sample`` (a sample of the stochastic policy for SAC-type learners) over their first
+    ``train.qbias_cutoff`` steps, discounted with ``algo.gamma``: returns/lengths [E], q_bias_mean/std.
     """
-    episodes = c.cfg.train.eval_episodes
-    bias_episodes = c.cfg.train.qbias_episodes
+    t = c.cfg.train
     horizon = c.train_env.episode_length
-    cutoff = min(c.cfg.train.qbias_cutoff, horizon)
-    gamma = c.cfg.algo.gamma
-    env = c.env
-    warp = getattr(env, "impl", "jax") == "warp"
-
-    def evaluate(learner, key):
-        keys = jax.random.split(key, episodes)
-        if bias_episodes:
-            keys = jnp.concatenate([keys, jax.random.split(jax.random.fold_in(key, 1), bias_episodes)])
-        # One batch of resets (not two concatenated: warp's Data holds buffers shared by its worlds).
-        state = jax.vmap(env.reset)(keys)
-
-        def step(state, alive, k):
-            action = c.algo.act(learner, state.obs[:episodes])
-            rec = {}  # this step's per-episode records
-            if bias_episodes:  # q and alpha log pi of the Q-bias episodes, [B] each
-                obs = state.obs[episodes:]
-                sampled, rec["entropy"] = c.algo.policy_sample(learner, obs, k)
-                rec["q"] = c.algo.q_value(learner, obs, sampled)
-                action = jnp.concatenate([action, sampled])
-            nxt = jax.vmap(env.step)(state, action)
-            finite = jnp.isfinite(nxt.reward) & jnp.all(jnp.isfinite(nxt.obs), axis=-1)
-            rec.update(reward=jnp.where(alive & finite, nxt.reward, 0.0), alive=alive)
-            if warp:  # MuJoCo Warp dropped contacts/rows in some episode still running
-                rec["overflow"] = jnp.any(alive & (nxt.metrics["physics_overflow"] > 0))
-            return nxt, alive & finite & (nxt.done == 0), rec
-
-        # A while loop, not a scan over the time limit: it stops once every episode has ended (the
-        # records past that stay 0 / not alive, exactly what the remaining steps would record).
-        alive0 = jnp.ones(episodes + bias_episodes, bool)
-        keys = jax.random.split(jax.random.fold_in(key, 2), horizon)
-        records = {
-            "reward": jnp.zeros((horizon, alive0.size)),
-            "alive": jnp.zeros((horizon, alive0.size), bool),
-        }
-        if bias_episodes:
-            records.update(q=jnp.zeros((horizon, bias_episodes)), entropy=jnp.zeros((horizon, bias_episodes)))
-        if warp:
-            records["overflow"] = jnp.zeros(horizon, bool)
-
-        def cond(carry):
-            t, _, alive, _ = carry
-            return (t < horizon) & jnp.any(alive)
-
-        def body(carry):
-            t, state, alive, records = carry
-            state, alive_next, rec = step(state, alive, keys[t])
-            records = jax.tree.map(lambda buf, x: buf.at[t].set(x), records, rec)
-            return t + 1, state, alive_next, records
-
-        carry = (jnp.int32(0), state, alive0, records)
-        if warp:
-            # Under vmap over entries the loop's predicate is batched, which would batch every carry
-            # leaf, warp's shared contact buffers too; a scan over the time limit records the same.
-            _, _, _, records = jax.lax.scan(lambda c, _: (body(c), None), carry, None, length=horizon)[0]
-        else:
-            _, _, _, records = jax.lax.while_loop(cond, body, carry)
-        rewards, alive = records["reward"], records["alive"]  # each [T, E + B]
-        out = {
-            "returns": jnp.sum(rewards[:, :episodes], axis=0),
-            "lengths": jnp.sum(alive[:, :episodes], axis=0, dtype=jnp.int32),
-        }
-        if warp:  # popped by the host loops (``pop_eval_overflow``), never written to eval.csv
-            out["physics_overflow"] = jnp.any(records["overflow"]).astype(jnp.float32)
-        if not bias_episodes:
-            nan = jnp.full((), jnp.nan, jnp.float32)
-            return {**out, "q_bias_mean": nan, "q_bias_std": nan}
-        bias_mean, bias_std = normalised_q_bias(
-            records["q"], rewards[:, episodes:], records["entropy"], alive[:, episodes:], gamma, cutoff
-        )
-        return {**out, "q_bias_mean": bias_mean, "q_bias_std": bias_std}
-
-    return evaluate
+    qbias = QBias(
+        t.qbias_episodes, min(t.qbias_cutoff, horizon), c.cfg.algo.gamma, c.algo.policy_sample, c.algo.q_value
+    )
+    return make_episode_evaluation(c.env, horizon, t.eval_episodes, c.algo.act, qbias)
 
 
 def eval_key(cfg: Config, seed_index: int, eval_index: int) -> jax.Array:
-    """Evaluation keys are separate from training keys, so evaluating never changes training."""
-    root = jax.random.PRNGKey(cfg.train.seed + seed_index)
-    return jax.random.fold_in(jax.random.fold_in(root, 0x5EED), eval_index)
+    """Key of seed ``train.seed + seed_index``'s ``eval_index``-th evaluation (``mjxrl.program.eval_key``)."""
+    return entry_eval_key(cfg.train.seed + seed_index, eval_index)
 
 
 @dataclasses.dataclass
-class Program:
-    """Compiled pieces of a run (built once; reused by train, bench and tests).
+class Program(ProgramBase):
+    """A run's compiled pieces (``mjxrl.program.Program``; built once, reused by train, sweep, bench, tests).
 
     The vmapped axis has one entry per (sweep point, seed): ``entry_seeds[e]`` is entry e's seed
     offset (its seed is ``train.seed + entry_seeds[e]``), ``hparams`` its swept values ([E] arrays;
-    empty for a plain run, whose entries are its ``train.num_seeds`` seeds).
-    ``init(keys)``, ``chunk(state, chunk_index)``, ``evaluate(learner, keys)``; ``place(state)``;
-    ``compile_evaluate_in_background(learner)`` (``train.run`` calls it; docs/design.md).
+    empty for a plain run, whose entries are its ``train.num_seeds`` seeds); they are the evaluation's
+    and init's ``entry_args`` (``hparams_device``, placed).
     """
 
-    components: Components
-    init: Callable
-    chunk: Callable
-    evaluate_jit: Callable  # jit(vmap(per-entry evaluation)) of (learner, keys, hparams)
-    entry_seeds: np.ndarray
-    hparams: dict[str, np.ndarray]
-    sharding: jax.sharding.NamedSharding | None = None  # of every state leaf; None = one device
-    hparams_device: dict[str, jax.Array] | None = None  # ``hparams`` placed for the programs
-    _evaluate_job: Any = dataclasses.field(default=None, repr=False)
-
-    def place(self, state: Any) -> Any:
-        """``state`` (e.g. restored from a checkpoint), or entry keys, laid out as the programs expect."""
-        return state if self.sharding is None else put(state, self.sharding)
-
-    def evaluate(self, learner: Any, keys: Any) -> dict[str, jax.Array]:
-        """Evaluate every entry's deterministic policy (``make_evaluate``); keys [E, 2]."""
-        evaluate = self._evaluate_job or self.evaluate_jit
-        return evaluate(learner, self.place(keys), self.hparams_device)
-
-    def compile_evaluate_in_background(self, learner: Any) -> None:
-        """Start compiling the evaluation program for ``learner``'s shapes (``BackgroundCompile``);
-        ``evaluate`` then waits for it and runs it."""
-        if self._evaluate_job is None:
-            keys = jax.ShapeDtypeStruct((self.num_entries, 2), jnp.uint32, sharding=self.sharding)
-            self._evaluate_job = BackgroundCompile(self.evaluate_jit, learner, keys, self.hparams_device)
+    components: Components | None = None
+    entry_seeds: np.ndarray | None = None
+    hparams: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     @property
-    def num_entries(self) -> int:
-        return len(self.entry_seeds)
-
-    def keys(self) -> np.ndarray:
-        """Root PRNG key of every entry: ``PRNGKey(train.seed + entry_seeds[e])`` (host array, so
-        that every process of a multi-host run passes the same global value)."""
-        seed = self.components.cfg.train.seed
-        return np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seed + self.entry_seeds)))
+    def hparams_device(self) -> dict[str, jax.Array] | None:
+        """``hparams`` placed for the programs (None for a plain run)."""
+        return self.entry_args
 
 
 def entry_mesh(num_entries: int, wanted: int = 0) -> jax.sharding.Mesh | None:
@@ -512,13 +410,6 @@ def compile_program(
         entry_seeds, hp = seeds, {}
     mesh = entry_mesh(len(entry_seeds), cfg.train.devices)
     size_physics(c, len(entry_seeds), mesh)
-    if mesh is None:
-        shard = replicated = None
-        hp_dev = {k: jnp.asarray(v) for k, v in hp.items()} or None
-    else:
-        shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("seeds"))
-        replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-        hp_dev = put(hp, shard) if hp else None
 
     def init_one(key, h):
         return init_state(c, key, h)
@@ -529,75 +420,30 @@ def compile_program(
     def evaluate_one(learner, key, h):
         return make_evaluate(with_hparams(c, h))(learner, key)
 
-    if mesh is None:
-        init_j = jax.jit(jax.vmap(init_one))
-        evaluate_j = jax.jit(jax.vmap(evaluate_one))
-        chunk = jax.jit(jax.vmap(chunk_one, in_axes=(0, None)), donate_argnums=0)
-    else:
-        init_j = jax.jit(jax.vmap(init_one), in_shardings=shard, out_shardings=shard)
-        evaluate_j = jax.jit(jax.vmap(evaluate_one), in_shardings=shard, out_shardings=shard)
-        chunk = jax.jit(
-            jax.vmap(chunk_one, in_axes=(0, None)),
-            in_shardings=(shard, replicated),
-            out_shardings=shard,
-            donate_argnums=0,
-        )
-    place_keys = (lambda keys: keys) if mesh is None else (lambda keys: put(keys, shard))
-    return Program(
-        c,
-        lambda keys: init_j(place_keys(keys), hp_dev),
-        chunk,
-        evaluate_j,
-        entry_seeds,
-        hp,
-        shard,
-        hp_dev,
+    return build_program(
+        init_one,
+        chunk_one,
+        evaluate_one,
+        cfg.train.seed + entry_seeds,
+        mesh,
+        entry_args=hp or None,
+        cls=Program,
+        components=c,
+        entry_seeds=entry_seeds,
+        hparams=hp,
     )
 
 
-def background_compile(setting: str = "auto") -> bool:
-    """Whether ``train.background_compile`` = ``setting`` compiles in the background here."""
-    return setting == "on" or (setting == "auto" and jax.default_backend() != "cpu")
-
-
-class BackgroundCompile(threading.Thread):
-    """``jitted.lower(*args).compile()`` in a daemon thread; calling this object runs the result.
-
-    ``args`` may be arrays (only their shapes, dtypes and shardings are used, so they may be donated
-    afterwards), ``jax.ShapeDtypeStruct``s or None. XLA compiles without holding Python's GIL, so the
-    compile overlaps the caller's own compiles and the device work it queues meanwhile. A call waits
-    for the thread and runs the compiled program; if the compile failed, or produced a program for
-    other argument types, it calls ``jitted`` instead (which compiles as usual and raises what that
-    raises). The thread sees jax's global config (``jax.config.update``), not a caller's
-    thread-local context managers.
-    """
-
-    def __init__(self, jitted: Callable, *args: Any):
-        super().__init__(daemon=True, name="mjxrl-compile")
-        self.jitted, self.compiled = jitted, None
-        self._specs = jax.tree.map(_spec, args)
-        self.start()
-
-    def run(self) -> None:
-        try:
-            self.compiled = self.jitted.lower(*self._specs).compile()
-        except Exception:  # the foreground call compiles again and reports it, with its traceback
-            self.compiled = None
-
-    def __call__(self, *args: Any) -> Any:
-        self.join()
-        if self.compiled is not None:
-            try:
-                return self.compiled(*args)
-            except TypeError:  # compiled for other types (e.g. a thread-local jax config differed)
-                self.compiled = None
-        return self.jitted(*args)
-
-
-def _spec(x: Any) -> Any:
-    if isinstance(x, jax.Array):
-        return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding, weak_type=x.aval.weak_type)
-    return jax.ShapeDtypeStruct(x.shape, x.dtype) if isinstance(x, np.ndarray) else x
+def schedule(cfg: Config) -> loop.Schedule:
+    """The host loop's schedule of ``cfg``: chunks of ``train.log_interval`` env steps per seed, an
+    evaluation every ``train.eval_interval`` and a checkpoint every ``train.checkpoint_interval``."""
+    t = cfg.train
+    return loop.Schedule(
+        t.num_env_steps // t.log_interval,
+        t.log_interval,
+        eval_every=t.eval_interval // t.log_interval,
+        checkpoint_interval=t.checkpoint_interval,
+    )
 
 
 def run(
@@ -611,6 +457,7 @@ def run(
 ) -> tuple[TrainState, list[dict[str, Any]]]:
     """Train ``cfg`` for ``train.num_env_steps`` env steps per seed; returns (final state, eval rows).
 
+    The host loop is ``mjxrl.loop.run`` on ``schedule(cfg)``, with the run's checks.
     ``on_chunk(env_steps, row, steps_per_second)`` gets each chunk's per-seed metrics (host numpy,
     leading axis = seed); ``on_eval(env_steps, result)`` gets per-seed returns [S, E] and lengths,
     every ``train.eval_interval`` env steps and after the run's last chunk (a run that ends off the
@@ -625,68 +472,29 @@ def run(
     ``NonFiniteError`` (a shared observation ring that overflowed, ``ObsRingOverflowError``) after
     ``on_chunk`` has logged that chunk, and that state is never checkpointed.
     """
-    if cfg.train.matmul_precision != "default":  # a given ``program`` was built elsewhere
-        jax.config.update("jax_default_matmul_precision", cfg.train.matmul_precision)
+    set_matmul_precision(cfg.train.matmul_precision)  # (a given ``program`` was built elsewhere)
     prog = program or compile_program(cfg)
-    t = cfg.train
-    num_chunks = t.num_env_steps // t.log_interval
     state, first = (prog.place(start[0]), start[1]) if start is not None else (prog.init(prog.keys()), 0)
-    evals: list[dict[str, Any]] = []
-    eval_every = t.eval_interval // t.log_interval
-    if background_compile(t.background_compile) and num_chunks > first:  # (it ends with an evaluation)
-        # Trace and lower the chunk first (cached for its first call), so that the background
-        # job's Python tracing overlaps the chunk's XLA compile rather than its tracing.
-        prog.chunk.lower(state, np.int32(first))
-        prog.compile_evaluate_in_background(state.learner)
-    for i in range(first, num_chunks):
-        start_time = time.perf_counter()
-        state, row = prog.chunk(state, np.int32(i))
-        row = to_host(row)
-        elapsed = time.perf_counter() - start_time
-        env_steps = (i + 1) * t.log_interval
-        error = _unsafe_state(cfg, row, env_steps, prog)
-        if error is not None:  # log the chunk that went wrong, then stop before its state is saved
-            if on_chunk:
-                on_chunk(env_steps, row, t.log_interval * prog.num_entries / max(elapsed, 1e-9))
-            raise error
-        if (i + 1) % eval_every == 0 or i + 1 == num_chunks:  # every eval_interval, and at the end
-            index = -(-(i + 1) // eval_every)  # the k-th evaluation (the end's: one past the last)
-            keys = np.stack([eval_key(cfg, int(s), index) for s in prog.entry_seeds])
-            result = to_host(prog.evaluate(state.learner, keys))
-            overflow = pop_eval_overflow(
-                result, prog.components.env, entry_names(cfg, prog), f"{env_steps:,} env steps"
-            )
-            if overflow is not None:
-                raise overflow
-            evals.append({"env_steps": env_steps, **result})
-            if on_eval:
-                on_eval(env_steps, result)
-        if on_chunk:
-            on_chunk(env_steps, row, t.log_interval * prog.num_entries / max(elapsed, 1e-9))
-        ckpt = t.checkpoint_interval
-        crossed = ckpt > 0 and env_steps // ckpt > (env_steps - t.log_interval) // ckpt
-        stop = should_stop is not None and should_stop()
-        if on_checkpoint and (crossed or i + 1 == num_chunks or stop):
-            on_checkpoint(state, i + 1, env_steps)
-        if stop:
-            break
-    return state, evals
+    steps = cfg.train.log_interval  # env steps per seed of one chunk
 
+    def check_eval(done: int, result: dict) -> Exception | None:
+        at = f"{done * steps:,} env steps"
+        return pop_eval_overflow(result, prog.components.env, entry_names(cfg, prog), at)
 
-def pop_eval_overflow(result: dict, env: Any, names: list[str], at: int | str) -> Exception | None:
-    """Remove an evaluation's ``physics_overflow`` flags [E] (warp only) from ``result``; the error to
-    raise where any entry overflowed (its returns came from physics with dropped contacts), else None."""
-    flags = result.pop("physics_overflow", None)
-    over = np.flatnonzero(np.asarray(flags if flags is not None else 0.0).reshape(-1) > 0)
-    if not over.size:
-        return None
-    naconmax, njmax = env.warp_sizes
-    return PhysicsOverflowError(
-        f"MuJoCo Warp's contact or constraint buffers overflowed in the evaluation at {at} for "
-        f"{', '.join(names[int(e)] for e in over)} (contacts or constraint rows were dropped); the run "
-        f"stopped before recording it. Raise env.physics.naconmax (now {naconmax:,}, all worlds of one "
-        f"call) or env.physics.njmax (now {njmax:,} per world), or use env.physics.impl=jax."
+    state, evals = loop.run(
+        prog,
+        schedule(cfg),
+        state,
+        first=first,
+        on_chunk=on_chunk and (lambda done, row, rate: on_chunk(done * steps, row, rate)),
+        on_eval=on_eval and (lambda done, result: on_eval(done * steps, result)),
+        on_checkpoint=on_checkpoint and (lambda state, done: on_checkpoint(state, done, done * steps)),
+        check_chunk=lambda done, row: _unsafe_state(cfg, row, done * steps, prog),
+        check_eval=check_eval,
+        should_stop=should_stop,
+        background=background_compile(cfg.train.background_compile),
     )
+    return state, [{"env_steps": done * steps, **result} for done, result in evals]
 
 
 def entry_names(cfg: Config, prog: Program) -> list[str]:
