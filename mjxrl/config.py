@@ -145,6 +145,12 @@ class TrainConfig:
         minimum=0,
     )
     tensorboard: bool = _f(False, "also write TensorBoard events (needs tensorboardX)")
+    video_interval: int = _f(
+        0,
+        "render one episode of the deterministic policy (seed index 0) every this many env steps to "
+        "RUN_DIR/videos/ (headless GL; skipped with one warning if none); 0 = no videos",
+        minimum=0,
+    )
     wandb: str = _f(
         "",
         "also log to Weights & Biases, this project (needs wandb: pip install 'mjxrl[wandb]'); "

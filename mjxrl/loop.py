@@ -74,6 +74,7 @@ def run(
     check_eval: Callable[[int, dict[str, np.ndarray]], Exception | None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     background: bool = False,
+    on_state: Callable[[int, Any], None] | None = None,
 ) -> tuple[Any, list[tuple[int, dict[str, np.ndarray]]]]:
     """Run chunks ``first .. schedule.num_chunks - 1`` of ``program`` from ``state``; returns (final
     state, [(chunks_done, evaluation result)]).
@@ -85,6 +86,8 @@ def run(
     ``on_checkpoint(state, chunks_done)``. ``should_stop()`` is asked after every chunk.
     ``background``: compile the evaluation program in a thread while the chunks run (``program``'s
     ``compile_evaluate_in_background``). ``data``: the unbatched arguments of the chunk.
+    ``on_state(chunks_done, state)``: after ``on_chunk``, with the state the next chunk will consume
+    (and donate): read it there, do not keep it (training videos).
     """
     evals: list[tuple[int, dict[str, np.ndarray]]] = []
     if background and schedule.num_chunks > first:  # (the run ends with an evaluation)
@@ -117,6 +120,8 @@ def run(
                 on_eval(done, result)
         if on_chunk:
             on_chunk(done, row, rate)
+        if on_state:
+            on_state(done, state)
         stop = should_stop is not None and should_stop()
         if on_checkpoint and (schedule.checkpoint_due(done) or done == schedule.num_chunks or stop):
             on_checkpoint(state, done)

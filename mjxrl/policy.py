@@ -84,7 +84,7 @@ class LoadedPolicy:
 # ------------------------------------------------------------------------------ locating a run
 
 
-def _split_checkpoint(run: str) -> tuple[str, str | None]:
+def split_checkpoint(run: str) -> tuple[str, str | None]:
     """(run directory, checkpoint folder or None) of RUN_DIR or RUN_DIR/checkpoints/step_N."""
     run = os.path.abspath(run)
     parent = os.path.dirname(run)
@@ -107,7 +107,7 @@ def locate(run: str, checkpoint_step: int | None = None) -> tuple[str, Any, str]
     from . import checkpoint, render
     from .config import ConfigError
 
-    run_dir, path = _split_checkpoint(run)
+    run_dir, path = split_checkpoint(run)
     if not os.path.isdir(run_dir):
         raise PolicyError(
             f"{run_dir} does not exist (pass an `mjxrl train` run directory or one of its "

@@ -146,21 +146,30 @@ def rollout(
 ) -> Rollout:
     """Roll ``episodes`` episodes of ``cfg``'s task out on the device with one ``jit(vmap(scan))``."""
     import jax
+
+    if policy == "trained" and learner is None:
+        raise RenderError("--policy trained needs trained parameters (a checkpoint)")
+    run = rollout_fn(cfg, policy, episodes, max_steps)
+    return run(learner, jax.random.PRNGKey(cfg.train.seed if seed is None else seed))
+
+
+def rollout_fn(
+    cfg: Any, policy: str = "trained", episodes: int = 1, max_steps: int | None = None, components: Any = None
+) -> Any:
+    """``run(learner, key) -> Rollout`` of ``rollout``, compiled once for every call (training videos
+    call it every ``train.video_interval`` env steps with the current learner)."""
+    import jax
     import jax.numpy as jnp
 
     from .trainer import build
 
     if episodes < 1:
         raise RenderError(f"--episodes {episodes} must be >= 1")
-    c = build(cfg)
+    c = components or build(cfg)
     env = c.env
     horizon = max_steps or cfg.env.episode_length or env.episode_length
     if horizon < 1:
         raise RenderError(f"--max-steps {max_steps} must be >= 1")
-    key = jax.random.PRNGKey(cfg.train.seed if seed is None else seed)
-    key_reset, key_init, key_act = jax.random.split(key, 3)
-    if policy == "trained" and learner is None:
-        raise RenderError("--policy trained needs trained parameters (a checkpoint)")
     if policy not in ("trained", "init", "random"):
         raise RenderError(f"--policy {policy!r}; valid: {', '.join(POLICIES)}")
     has_act = env.mj_model.na > 0
@@ -193,17 +202,23 @@ def rollout(
         traj = jax.tree.map(lambda a, b: jnp.swapaxes(jnp.concatenate([a[None], b]), 0, 1), first, traj)
         return traj, ret, length
 
-    learner = learner if policy == "trained" else None
-    (qpos, qvel, act_), ret, length = jax.device_get(jax.jit(run)(learner, key_reset, key_init, key_act))
-    return Rollout(
-        np.asarray(qpos),
-        np.asarray(qvel),
-        None if act_ is None else np.asarray(act_),
-        np.asarray(length),
-        np.asarray(ret),
-        float(env.dt),
-        env.mj_model,
-    )
+    compiled = jax.jit(run)
+
+    def call(learner: Any, key: jax.Array) -> Rollout:
+        key_reset, key_init, key_act = jax.random.split(key, 3)
+        learner = learner if policy == "trained" else None
+        (qpos, qvel, act_), ret, length = jax.device_get(compiled(learner, key_reset, key_init, key_act))
+        return Rollout(
+            np.asarray(qpos),
+            np.asarray(qvel),
+            None if act_ is None else np.asarray(act_),
+            np.asarray(length),
+            np.asarray(ret),
+            float(env.dt),
+            env.mj_model,
+        )
+
+    return call
 
 
 # ------------------------------------------------------------------------------------ GL backend

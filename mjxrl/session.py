@@ -31,6 +31,7 @@ RESUMABLE_FIELDS = {
     "train.devices",
     "train.wandb",
     "train.wandb_mode",
+    "train.video_interval",
 }
 
 
@@ -88,7 +89,8 @@ def _edited_fields(run_dir: str, saved: dict, used: dict) -> list[tuple[str, Any
     on_disk = without_other_learners_defaults(on_disk)  # (an earlier version's union of learners)
     plain = lambda x: _flat_config(json.loads(json.dumps(x, default=str)))
     disk, ckpt, now = plain(on_disk), plain(saved), plain(used)
-    keys = sorted(set(disk) | set(ckpt))
+    # (a field missing from the file was added to mjxrl after the run was written: not an edit)
+    keys = sorted(set(disk))
     return [
         (k, disk.get(k), now.get(k)) for k in keys if disk.get(k) != ckpt.get(k) and disk.get(k) != now.get(k)
     ]
@@ -418,6 +420,11 @@ def train(
                 finish_overwrite(out)  # the new run has proven itself: the replaced one goes now
             saved["env_steps"] = env_steps
 
+        videos = None
+        if cfg.train.video_interval and is_main():
+            from .videos import TrainingVideos
+
+            videos = TrainingVideos(cfg, out, program.components)
         stopper = StopOnSignal()
         try:
             with stopper:
@@ -429,6 +436,7 @@ def train(
                     on_checkpoint=on_checkpoint,
                     start=start,
                     should_stop=stopper.requested,
+                    on_state=videos if videos is not None and videos.enabled else None,
                 )
         finally:
             progress.finish()

@@ -454,6 +454,7 @@ def run(
     on_checkpoint: Callable[[TrainState, int, int], None] | None = None,
     start: tuple[TrainState, int] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    on_state: Callable[[int, TrainState], None] | None = None,
 ) -> tuple[TrainState, list[dict[str, Any]]]:
     """Train ``cfg`` for ``train.num_env_steps`` env steps per seed; returns (final state, eval rows).
 
@@ -471,6 +472,7 @@ def run(
     ``on_checkpoint``) and returns early. A chunk after which some seed's learner holds NaN/Inf raises
     ``NonFiniteError`` (a shared observation ring that overflowed, ``ObsRingOverflowError``) after
     ``on_chunk`` has logged that chunk, and that state is never checkpointed.
+    ``on_state(env_steps, state)`` sees every chunk's state (``loop.run``; not to be kept).
     """
     set_matmul_precision(cfg.train.matmul_precision)  # (a given ``program`` was built elsewhere)
     prog = program or compile_program(cfg)
@@ -493,6 +495,7 @@ def run(
         check_eval=check_eval,
         should_stop=should_stop,
         background=background_compile(cfg.train.background_compile),
+        on_state=on_state and (lambda done, state: on_state(done * steps, state)),
     )
     return state, [{"env_steps": done * steps, **result} for done, result in evals]
 

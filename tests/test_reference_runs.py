@@ -11,7 +11,10 @@ flags (tests/conftest.py):
   ``train.csv`` (as written: 6 significant digits);
 - (``-m slow``) a hopper SOP run of 2,000 env steps.
 
-The digests only hold for the jax/jaxlib/mujoco versions they were recorded with (XLA may order
+CI runs the digests, the point SAC run, the generated dataset and BAIL on it; the other CLI runs and
+hopper are ``-m slow`` (CI's time budget). Run everything before and after a refactor.
+
+The digests only hold for the jax/jaxlib/mujoco/flax/optax/numpy versions they were recorded with (XLA may order
 float operations differently in another release), so with other versions these tests skip and say
 so. To record them again, on purpose, in one process (after a change that is MEANT to change
 results, stating why in the commit):
@@ -158,12 +161,19 @@ ONLINE = {
 }  # fmt: skip
 
 
-@pytest.mark.parametrize("name", sorted(ONLINE))
+#: In CI (not slow): one online run; the rest with ``-m slow`` (the learner digests cover every update).
+CI_ONLINE = {"point-sac"}
+
+
+@pytest.mark.parametrize(
+    "name", [n if n in CI_ONLINE else pytest.param(n, marks=pytest.mark.slow) for n in sorted(ONLINE)]
+)
 def test_online_run_matches_reference(name, tmp_path):
     run_cli(["train", *POINT, *ONLINE[name], "--out", str(tmp_path / name)])
     check(f"train/{name}", {f: read_csv(tmp_path / name / f) for f in ("eval.csv", "train.csv")})
 
 
+@pytest.mark.slow
 def test_sweep_matches_reference(tmp_path):
     """A 2x2 sweep: two learning rates (one vmapped program) x two seeds."""
     out = tmp_path / "sweep"
@@ -203,7 +213,9 @@ OFFLINE = {
 }
 
 
-@pytest.mark.parametrize("algo", sorted(OFFLINE))
+@pytest.mark.parametrize(
+    "algo", [a if a == "bail" else pytest.param(a, marks=pytest.mark.slow) for a in sorted(OFFLINE)]
+)
 def test_offline_run_matches_reference(algo, point_data, tmp_path):
     out = tmp_path / algo
     run_cli([

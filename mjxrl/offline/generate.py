@@ -44,6 +44,7 @@ import numpy as np
 
 from .. import buffer
 from .. import trainer as train
+from ..policy import split_checkpoint
 from ..config import Config, ConfigError, resolve, to_dict, to_json
 from ..distributed import to_host
 from ..envs import TrainingEnv
@@ -733,23 +734,6 @@ def training_continuations(
 # -------------------------------------------------------------------------- execution batches
 
 
-def _checkpoint_of(run: str) -> tuple[str, str | None]:
-    """(run directory, checkpoint folder or None: the newest) of RUN_DIR or RUN_DIR/checkpoints/step_N."""
-    run = os.path.abspath(run)
-    parent = os.path.dirname(run)
-    if os.path.isfile(os.path.join(run, "meta.json")) and os.path.basename(parent) == "checkpoints":
-        return os.path.dirname(parent), run
-    return run, None
-
-
-def learner_template(c: train.Components) -> Any:
-    """Shapes of the run's ``TrainState.learner`` (leaves [num_seeds, ...]), traced without the envs."""
-    obs = jax.ShapeDtypeStruct((int(c.env.observation_size),), jnp.float32)
-    action = jax.ShapeDtypeStruct(c.space.low.shape, jnp.float32)
-    init = jax.vmap(c.algo.init, in_axes=(0, None, None))
-    return jax.eval_shape(init, train.seed_keys(c.cfg), obs, action)
-
-
 def load_policy(run: str, seed_index: int = 0) -> tuple[Config, Any, int, str]:
     """(config, learner of seed ``seed_index``, checkpoint env step, checkpoint folder) of a trained run.
 
@@ -1080,7 +1064,7 @@ def iter_execution(
                 "sigma": 0.0 if sigma == "0" else "own",
                 "explore_sigma": _sigma_of(cfg) if sigma == "own" else None,
                 "policy": "deterministic (act)" if sigma == "0" else "the policy's own exploration (explore)",
-                "source_run": _checkpoint_of(run)[0],
+                "source_run": split_checkpoint(run)[0],
                 "checkpoint": ckpt_path,
                 "checkpoint_step": ckpt_step,
                 "seed": int(seed),
