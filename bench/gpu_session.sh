@@ -3,7 +3,7 @@
 # Usage on the device machine, after `source .whl/install.sh`:
 #   bash bench/gpu_session.sh learner_brax $OUT   # issue 4 learner rates, issue 5 Brax side by side
 #   bash bench/gpu_session.sh sweep_dmc $OUT      # issue 8 sweep vs single runs, issue 7 DMC raw rates
-part=${1:?part: warp_thesis | warp_raw | warp_aqe | learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings | precision | firsteval | lsiters}
+part=${1:?part: warp_thesis | warp_fast | warp_raw | warp_aqe | learner_brax | sweep_dmc | learner | brax | sweep | dmc | thesis | breakdown | graphs | graphs_train | ceilings | precision | firsteval | lsiters}
 out=${2:?out dir}
 cd /tmp
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$out/gpu.txt" 2>&1
@@ -39,6 +39,11 @@ if [ "$part" = warp_min ]; then
   # The one ratio that matters most, for a short call: hopper SAC thesis mode, 16 seeds, warp vs jax fast.
   thesis_mode w16 sac 16 warp faithful 190
   thesis_mode jf16 sac 16 jax fast 130
+fi
+if [ "$part" = warp_fast ]; then
+  # Warp with the fast preset (fewer solver iterations) against warp faithful, hopper SAC, 16 seeds.
+  thesis_mode wf16 sac 16 warp fast 120
+  thesis_mode w16 sac 16 warp faithful 120
 fi
 if [ "$part" = warp_raw ]; then
   # (a) raw physics per env step, batch 1..4096, warp vs jax, faithful (jax also fast).

@@ -77,7 +77,9 @@ def wrap(algo: Any, clip: float) -> Any:
         return algo.init(key, obs_example, action_example)._replace(obs_norm=init(obs_example))
 
     def update_(ls, sample, key, do_actor=True):
-        batch = sample.batch._replace(obs=norm(ls, sample.batch.obs), next_obs=norm(ls, sample.batch.next_obs))
+        batch = sample.batch._replace(
+            obs=norm(ls, sample.batch.obs), next_obs=norm(ls, sample.batch.next_obs)
+        )
         return algo.update(ls, sample._replace(batch=batch), key, do_actor)
 
     return algo._replace(

@@ -925,6 +925,7 @@ def test_cli_execution(sac_run, small_chunks, tmp_path, capsys):
     assert not (tmp_path / "exec-seed9.hdf5").exists()
 
 
+@pytest.mark.slow  # (CI time: the oracle and BAIL are covered by the tests above and tests/test_offline.py)
 def test_cli_training_oracle_and_offline_bail(trained, tmp_path, capsys, monkeypatch):
     """--kind training --oracle-horizon: the same stream as without the oracle (DDPG sigma 0.5), a
     continuation on every (time-limit) truncated episode, and `mjxrl offline --set algo.returns=oracle`

@@ -303,6 +303,7 @@ def _train_brax(tmp_path, *sets):
     return cfg
 
 
+@pytest.mark.slow  # (CI time: the one-step parity test and the registered-env training run stay in CI)
 def test_brax_env_trains_with_sac(tmp_path):
     """On brax's generalized backend (half the compile time of MJX's on the CPU), set as an env kwarg."""
     cfg = _train_brax(tmp_path, "env.task.backend=generalized")

@@ -45,13 +45,14 @@ def _returns(path) -> dict[tuple[int, int], float]:
 
 
 @pytest.fixture(scope="module")
-def multi_run(tmp_path_factory):
+def multi_run(tmp_path_factory):  # (slow: two processes, ~55 s on 2 cores; run with -m slow)
     out = tmp_path_factory.mktemp("multihost") / "run"
     args = ["--env", "point", "--algo", "sac", "--seeds", "2", "--steps", "1000", "--out", str(out)]
     _launch([*args, *sum((["--set", s] for s in SETS), [])])
     return out
 
 
+@pytest.mark.slow
 def test_two_processes_equal_one(multi_run):
     cfg = resolve("point", "sac", sets=[*SETS, "train.num_seeds=2", "train.num_env_steps=1000"])
     _, evals = run(cfg)
@@ -62,6 +63,7 @@ def test_two_processes_equal_one(multi_run):
     assert sorted(os.listdir(multi_run / "checkpoints")) == ["step_000000000500", "step_000000001000"]
 
 
+@pytest.mark.slow
 @pytest.mark.slow
 def test_two_processes_resume(multi_run):
     """Resume from the 500-step checkpoint (gathered from both hosts, written by process 0)."""

@@ -64,7 +64,7 @@ def test_statistics_are_those_of_every_collected_observation(normalized_run):
     np.testing.assert_array_equal(stats.count, [1000.0, 1000.0])  # every env step's observation
     for s in range(2):  # the buffer holds the raw observations the statistics saw (no wrap at 1000)
         obs = np.asarray(state.buffer.data.obs[s][: int(state.buffer.size[s])])
-        seed_stats = jax.tree.map(lambda x: x[s], stats)
+        seed_stats = jax.tree.map(lambda x, s=s: x[s], stats)
         np.testing.assert_allclose(seed_stats.mean, obs.mean(0), rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(seed_stats.var, obs.var(0), rtol=1e-3, atol=1e-6)
 

@@ -11,8 +11,8 @@ flags (tests/conftest.py):
   ``train.csv`` (as written: 6 significant digits);
 - (``-m slow``) a hopper SOP run of 2,000 env steps.
 
-CI runs the digests, the point SAC run, the generated dataset and BAIL on it; the other CLI runs and
-hopper are ``-m slow`` (CI's time budget). Run everything before and after a refactor.
+CI runs the digests and the point SAC run; the other CLI runs, the dataset, BAIL/BCQ and hopper are
+``-m slow`` (CI's time budget). Run everything before and after a refactor.
 
 The digests only hold for the jax/jaxlib/mujoco/flax/optax/numpy versions they were recorded with (XLA may order
 float operations differently in another release), so with other versions these tests skip and say
@@ -213,9 +213,8 @@ OFFLINE = {
 }
 
 
-@pytest.mark.parametrize(
-    "algo", [a if a == "bail" else pytest.param(a, marks=pytest.mark.slow) for a in sorted(OFFLINE)]
-)
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", sorted(OFFLINE))
 def test_offline_run_matches_reference(algo, point_data, tmp_path):
     out = tmp_path / algo
     run_cli([
@@ -225,6 +224,7 @@ def test_offline_run_matches_reference(algo, point_data, tmp_path):
     check(f"offline/{algo}", {f: read_csv(out / f) for f in ("eval.csv", "train.csv")})
 
 
+@pytest.mark.slow
 def test_generated_dataset_matches_reference(point_data):
     import h5py
 

@@ -13,7 +13,14 @@ import pytest
 
 from mjxrl.cli import main
 
-TINY = ["--set", "algo.hidden_sizes=[16,16]", "--set", "train.eval_episodes=2", "--set", "train.log_interval=250"]
+TINY = [
+    "--set",
+    "algo.hidden_sizes=[16,16]",
+    "--set",
+    "train.eval_episodes=2",
+    "--set",
+    "train.log_interval=250",
+]
 
 
 class FakeRun:

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
-import os
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, NamedTuple
@@ -44,11 +43,11 @@ import numpy as np
 
 from .. import buffer
 from .. import trainer as train
-from ..policy import split_checkpoint
 from ..config import Config, ConfigError, resolve, to_dict, to_json
 from ..distributed import to_host
 from ..envs import TrainingEnv
 from ..envs.wrappers import INFO_KEYS
+from ..policy import split_checkpoint
 from ..types import Transition
 from .base import Dataset
 from .io import derive_timestep, episode_bounds
