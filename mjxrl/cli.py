@@ -373,6 +373,17 @@ def cmd_list() -> int:
     sections = [
         ("envs (train --env)", [(n, _first_line(env_class(n).__doc__)) for n in list_envs()]),
         (
+            "ecosystem envs (train --env; docs/envs.md)",
+            [
+                ("brax:NAME", "a Brax env, e.g. brax:ant (an unknown NAME lists the installed ones)"),
+                (
+                    "playground:NAME",
+                    "a MuJoCo Playground env, e.g. playground:CartpoleBalance "
+                    "(pip install 'mjxrl[playground]')",
+                ),
+            ],
+        ),
+        (
             "algos (train --algo; [learner])",
             [(n, f"[{learner_of(n).name}] {preset_summary('algo', n)}") for n in list_algos()],
         ),
