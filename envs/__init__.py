@@ -84,6 +84,10 @@ def _find_cwd_modules(module: str) -> None:
         sys.path.append(cwd)
 
 
+class EnvModuleError(ValueError):
+    """A module named in ``MJXRL_ENV_MODULES`` failed to import (the message names it and why)."""
+
+
 def _import_env_modules() -> None:
     """Import the modules named in ``MJXRL_ENV_MODULES`` not imported yet (each registers its envs)."""
     for module in (m.strip() for m in os.environ.get(ENV_MODULES_VAR, "").split(",")):
@@ -95,7 +99,7 @@ def _import_env_modules() -> None:
             importlib.import_module(module)
         except Exception as e:
             _IMPORTED_MODULES.discard(module)
-            raise ValueError(
+            raise EnvModuleError(
                 f"{ENV_MODULES_VAR}={os.environ[ENV_MODULES_VAR]!r}: importing {module!r} failed "
                 f"({type(e).__name__}: {e})"
             ) from e

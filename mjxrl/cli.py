@@ -667,6 +667,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .checkpoint import CheckpointError
     from .config import ConfigError, check_numbers
     from .distributed import DistributedError, initialize_from_env
+    from .envs import EnvModuleError
     from .logging import OutputDirError
     from .render import RenderError
     from .results import ResultsError
@@ -719,7 +720,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "eval": cmd_eval,
                 "export": cmd_export,
             }[args.command](args)
-    except (ConfigError, OutputDirError, ResultsError, RenderError, CheckpointError) as e:
+    except (ConfigError, OutputDirError, ResultsError, RenderError, CheckpointError, EnvModuleError) as e:
         print(f"mjxrl {args.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -178,6 +178,9 @@ def test_env_modules_variable_registers_for_the_cli(tmp_path, monkeypatch, capsy
     assert main(["train", "--env", "point", "--dry-run"]) == 2
     err = capsys.readouterr().err
     assert "MJXRL_ENV_MODULES='no_such_module_xyz': importing 'no_such_module_xyz' failed" in err, err
+    assert main(["list"]) == 2  # an error line, not a traceback
+    err = capsys.readouterr().err
+    assert err.startswith("mjxrl list: error: MJXRL_ENV_MODULES=") and "Traceback" not in err, err
 
 
 def test_adapter_terminated_vs_truncated_and_final_obs():
